@@ -1,0 +1,92 @@
+"""Image particles of a box: periodic copies and mirror ghosts across flat walls.
+
+For every fluid particle closer than ``radius`` to a face, an image is made by translating across a
+periodic face (x -> x - side L e_axis) or reflecting across a wall; near an edge or corner, by
+composing one such map per axis (the corner ghosts of a rectangle or box: reflect across both walls).
+Each image keeps its source particle and the chain of faces that made it, so that an extension rule
+can give its value as an affine function a + b u_source of the source's value.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import Box, Face
+
+__all__ = ["ImageGroup", "Images", "make_images"]
+
+
+@dataclass(frozen=True)
+class ImageGroup:
+    """Images made by one chain of faces: rows ``start:stop`` of the image set.
+
+    ``pre[k]`` holds the positions before the k-th face of ``faces`` was applied.
+    """
+
+    faces: tuple[Face, ...]
+    start: int
+    stop: int
+    pre: tuple[np.ndarray, ...]
+
+    @property
+    def has_wall(self) -> bool:
+        return any(not f.periodic for f in self.faces)
+
+
+@dataclass(frozen=True)
+class Images:
+    """Image positions ``y`` (m, d), their source fluid particle ``source`` and volume."""
+
+    y: np.ndarray
+    source: np.ndarray
+    volume: np.ndarray
+    groups: tuple[ImageGroup, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.y)
+
+    def wall_mask(self) -> np.ndarray:
+        """True for images made by at least one wall reflection (the ghosts)."""
+        mask = np.zeros(self.n, bool)
+        for g in self.groups:
+            mask[g.start:g.stop] = g.has_wall
+        return mask
+
+
+def _apply(face: Face, x: np.ndarray, length: float) -> np.ndarray:
+    if not face.periodic:
+        return face.reflect(x)
+    y = x.copy()
+    y[:, face.axis] -= face.side * length
+    return y
+
+
+def make_images(box: Box, x: np.ndarray, volume: np.ndarray, radius: float,
+                walls: bool) -> Images:
+    """Images of the fluid particles ``x`` within ``radius`` of a face; wall ghosts if ``walls``."""
+    usable = [[f for f in box.faces if f.axis == k and (f.periodic or walls)]
+              for k in range(box.dim)]
+    ys, sources, groups, start = [], [], [], 0
+    for combo in itertools.product(*[[None, *fs] for fs in usable]):
+        faces = tuple(f for f in combo if f is not None)
+        if not faces:
+            continue
+        near = np.ones(len(x), bool)
+        for f in faces:
+            near &= f.distance(x) < radius
+        idx = np.flatnonzero(near)
+        pos, pre = x[idx], []
+        for f in faces:
+            pre.append(pos)
+            pos = _apply(f, pos, box.lengths[f.axis])
+        ys.append(pos)
+        sources.append(idx)
+        groups.append(ImageGroup(faces, start, start + len(idx), tuple(pre)))
+        start += len(idx)
+    y = np.concatenate(ys) if ys else np.zeros((0, box.dim))
+    src = np.concatenate(sources) if sources else np.zeros(0, np.int64)
+    return Images(y, src, volume[src], tuple(groups))

@@ -1,0 +1,12 @@
+"""Treatments without ghosts: the free-space control, plain truncation, Shepard renormalisation."""
+
+from . import Treatment, register_treatment
+
+register_treatment(Treatment(
+    "none", "free space (R^d): only on a fully periodic domain, the control where every operator "
+    "shows its interior order", needs_walls=False))
+register_treatment(Treatment(
+    "truncation", "sum over the fluid particles only: the kernel support is cut at the wall"))
+register_treatment(Treatment(
+    "shepard", "truncation, every operator divided by gamma_i = sum_j V_j W_ij (Shepard 1968)",
+    shepard=True))

@@ -1,0 +1,270 @@
+"""Analytic test fields from scene-file text, e.g. ``u = "cos(3*x) + x**2"``.
+
+The text is never evaluated: it is parsed with :mod:`ast` and only a small arithmetic
+subset is translated, node by node, into sympy; derivatives are exact and compiled once.
+"""
+
+from __future__ import annotations
+
+import ast
+import operator
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy
+
+ALLOWED_FUNCTIONS: tuple[str, ...] = (
+    "sin", "cos", "tan", "exp", "log", "sqrt", "sinh", "cosh", "tanh")
+MAX_LENGTH = 2000
+_MAX_DEPTH = 100  # AST nesting; keeps recursion in parsing and sympy bounded
+_MAX_EXPONENT = 1000  # |numeric exponent|; prevents runaway exact integer powers
+_MAX_BITS = 100_000  # size of an exact rational power result
+_COORDS = ("x", "y", "z")
+_SYMBOLS = sympy.symbols(_COORDS)
+_FUNCTIONS = {name: getattr(sympy, name) for name in ALLOWED_FUNCTIONS}
+_BINARY = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+           ast.Div: operator.truediv, ast.Pow: operator.pow}
+_UNARY = {ast.USub: operator.neg, ast.UAdd: operator.pos}
+_KINDS = {ast.Attribute: "attribute access", ast.Subscript: "subscript", ast.Lambda: "lambda",
+          ast.Compare: "comparison", ast.BoolOp: "boolean operator", ast.IfExp: "conditional",
+          ast.BinOp: "operator", ast.UnaryOp: "operator"}
+
+
+class FieldError(ValueError):
+    """An analytic field is malformed or uses something that is not allowed."""
+
+
+def _check_dim(dim: int) -> None:
+    if isinstance(dim, bool) or not isinstance(dim, int) or dim not in (1, 2, 3):
+        raise FieldError(f"field dimension must be 1, 2 or 3, got {dim!r}")
+
+
+def _short(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def parse_expression(text: str, dim: int) -> sympy.Expr:
+    """Translate field text into a sympy expression without evaluating it.
+
+    Parameters
+    ----------
+    text : str
+        Expression in ``x``, ``y``, ``z`` (the first `dim` of them), ``pi``, int and
+        float literals, ``+ - * / **``, unary ``-``/``+`` and one-argument calls of
+        :data:`ALLOWED_FUNCTIONS`.
+    dim : int
+        Spatial dimension, 1, 2 or 3.
+
+    Returns
+    -------
+    sympy.Expr
+        The expression over the symbols ``x``, ``y``, ``z``.
+
+    Raises
+    ------
+    FieldError
+        With a one-line message naming the offending piece and what is allowed.
+    """
+    _check_dim(dim)
+    if not isinstance(text, str):
+        raise FieldError(f"field expression must be a string, got {type(text).__name__}")
+    names = {str(s): s for s in _SYMBOLS[:dim]} | {"pi": sympy.pi}
+
+    def bad(reason: str) -> FieldError:
+        return FieldError(
+            f"field expression {_short(text)!r}: {reason} (allowed: {', '.join(names)};"
+            f" functions: {', '.join(ALLOWED_FUNCTIONS)}; operators: + - * / **)"
+        )
+
+    def snippet(node: ast.AST) -> str:
+        return _short(ast.unparse(node))
+
+    def build(node: ast.AST, depth: int) -> sympy.Expr:
+        if depth > _MAX_DEPTH:
+            raise bad(f"expression nested deeper than {_MAX_DEPTH} levels")
+        if isinstance(node, ast.Constant):
+            if type(node.value) is int:
+                return sympy.Integer(node.value)
+            if type(node.value) is float:
+                return sympy.Float(node.value)
+            raise bad(f"literal {_short(repr(node.value))} not allowed (only int and float)")
+        if isinstance(node, ast.Name):
+            if node.id in names:
+                return names[node.id]
+            if node.id in _COORDS:
+                raise bad(f"coordinate {node.id!r} not available in {dim}D")
+            if node.id in _FUNCTIONS:
+                raise bad(f"function {node.id!r} must be called with one argument")
+            raise bad(f"unknown name {_short(node.id)!r}")
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
+            left, right = build(node.left, depth + 1), build(node.right, depth + 1)
+            if isinstance(node.op, ast.Pow) and right.is_Number and (
+                abs(right) > _MAX_EXPONENT
+                or left.is_Rational and right.is_Rational
+                and max(left.p.bit_length(), left.q.bit_length()) * abs(right) > _MAX_BITS
+            ):
+                raise bad(f"power {snippet(node)!r} is too large")
+            return _BINARY[type(node.op)](left, right)
+        if isinstance(node, ast.UnaryOp) and type(node.op) in _UNARY:
+            return _UNARY[type(node.op)](build(node.operand, depth + 1))
+        if isinstance(node, ast.Call):
+            name = node.func.id if isinstance(node.func, ast.Name) else None
+            if name not in _FUNCTIONS:
+                raise bad(f"call of {snippet(node.func)!r} not allowed")
+            if node.keywords:
+                raise bad(f"keyword argument in {snippet(node)!r} not allowed")
+            if len(node.args) != 1:
+                raise bad(f"{name}() takes exactly one argument, got {len(node.args)}"
+                          f" in {snippet(node)!r}")
+            return _FUNCTIONS[name](build(node.args[0], depth + 1))
+        kind = _KINDS.get(type(node), type(node).__name__)
+        if isinstance(node, ast.BinOp | ast.UnaryOp):
+            kind += f" {type(node.op).__name__}"
+        raise bad(f"{kind} {snippet(node)!r} not allowed")
+
+    if not text.strip():
+        raise bad("empty expression")
+    if len(text) > MAX_LENGTH:
+        raise bad(f"{len(text)} characters long (limit {MAX_LENGTH})")
+    try:
+        tree = ast.parse(text, mode="eval")
+    except (SyntaxError, ValueError) as exc:
+        raise bad(f"syntax error: {exc.msg if isinstance(exc, SyntaxError) else exc}") from None
+    expr = build(tree.body, 0)
+    if expr.has(sympy.zoo, sympy.oo, sympy.nan):
+        raise bad("expression is undefined or infinite (e.g. division by zero)")
+    return expr
+
+
+def _compile(exprs: list[sympy.Expr], dim: int) -> Callable[[np.ndarray], np.ndarray]:
+    """Lambdify `exprs` once; the result maps points (n, dim) to values (n, len(exprs))."""
+    fn = sympy.lambdify(_SYMBOLS[:dim], exprs, modules="numpy")
+
+    def evaluate(x: np.ndarray) -> np.ndarray:
+        out = np.empty((x.shape[0], len(exprs)), dtype=np.float64)
+        for j, column in enumerate(fn(*x.T)):
+            if np.iscomplexobj(column):
+                raise FieldError(f"field term {exprs[j]} evaluates to complex values")
+            out[:, j] = column  # broadcasts constant terms to (n,)
+        return out
+
+    return evaluate
+
+
+@dataclass(frozen=True)
+class AnalyticField:
+    """A scalar (one component) or vector (dim components) field with exact derivatives.
+
+    Derivatives come from symbolic differentiation of the parsed expressions and are
+    compiled to numpy once, at construction.  Build instances with :meth:`from_text`.
+
+    Attributes
+    ----------
+    components : tuple of str
+        The expression texts, one per component.
+    dim : int
+        Spatial dimension, 1, 2 or 3; points are arrays of shape ``(n, dim)``.
+    vector : bool
+        True when the field was given as a list (then it has `dim` components).
+    """
+
+    components: tuple[str, ...]
+    dim: int
+    vector: bool = False
+    _exprs: tuple[sympy.Expr, ...] = field(init=False, repr=False, compare=False)
+    _compiled: tuple[Callable, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_dim(self.dim)
+        if not isinstance(self.components, tuple):
+            raise FieldError("components must be a tuple of strings; use AnalyticField.from_text")
+        expected = self.dim if self.vector else 1
+        if len(self.components) != expected:
+            kind = "vector" if self.vector else "scalar"
+            raise FieldError(f"a {kind} field in {self.dim}D needs {expected} component(s),"
+                             f" got {len(self.components)}: {list(self.components)!r}")
+        exprs = [parse_expression(text, self.dim) for text in self.components]
+        syms = _SYMBOLS[: self.dim]
+        try:
+            grads = [sympy.diff(e, s) for e in exprs for s in syms]
+            hessians = [sympy.diff(g, s) for g in grads for s in syms]
+            compiled = tuple(_compile(es, self.dim) for es in (exprs, grads, hessians))
+        except RecursionError:
+            raise FieldError(f"field {list(self.components)!r} is nested too deeply to"
+                             " differentiate") from None
+        object.__setattr__(self, "_exprs", tuple(exprs))
+        object.__setattr__(self, "_compiled", compiled)
+
+    def __reduce__(self):
+        return (type(self), (self.components, self.dim, self.vector))
+
+    @classmethod
+    def from_text(cls, u: str | Sequence[str], dim: int) -> AnalyticField:
+        """Validate and build a field: a string is a scalar, a list of `dim` strings a vector.
+
+        Raises
+        ------
+        FieldError
+            If an expression is not allowed or a vector has the wrong number of components.
+        """
+        if isinstance(u, str):
+            return cls((u,), dim)
+        if isinstance(u, Sequence):
+            return cls(tuple(u), dim, vector=True)
+        raise FieldError(f"field must be a string or a list of strings, got {type(u).__name__}")
+
+    @property
+    def is_vector(self) -> bool:
+        """True when the field was given as a list of components."""
+        return self.vector
+
+    @property
+    def n_components(self) -> int:
+        """Number of components (1 for a scalar, `dim` for a vector)."""
+        return len(self.components)
+
+    def _evaluate(self, order: int, x: np.ndarray) -> np.ndarray:
+        pts = np.asarray(x, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != self.dim:
+            raise ValueError(f"points must have shape (n, {self.dim}), got {pts.shape}")
+        values = self._compiled[order](pts)
+        return values.reshape(len(pts), self.n_components, *(self.dim,) * order)
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        """Field values, shape ``(n, n_components)``, at points `x` of shape ``(n, dim)``."""
+        return self._evaluate(0, x)
+
+    def gradient(self, x: np.ndarray) -> np.ndarray:
+        """Gradient ``[i, c, k] = d u_c / d x_k`` at the points, shape ``(n, ncomp, dim)``."""
+        return self._evaluate(1, x)
+
+    def hessian(self, x: np.ndarray) -> np.ndarray:
+        """Second derivatives ``[i, c, k, l]``, shape ``(n, ncomp, dim, dim)``."""
+        return self._evaluate(2, x)
+
+    def laplacian(self, x: np.ndarray) -> np.ndarray:
+        """Laplacian of each component, shape ``(n, n_components)``."""
+        return np.trace(self.hessian(x), axis1=2, axis2=3)
+
+    def divergence(self, x: np.ndarray) -> np.ndarray:
+        """Divergence of a vector field, shape ``(n,)``; FieldError for a scalar field."""
+        self._require_vector()
+        return np.trace(self.gradient(x), axis1=1, axis2=2)
+
+    def normal_derivative(self, x: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        """``grad u_c . normal`` at points and normals of shape ``(n, dim)`` -> ``(n, ncomp)``.
+
+        The normal is used as given (not normalised).
+        """
+        return np.einsum("ick,ik->ic", self.gradient(x), np.asarray(normal, dtype=np.float64))
+
+    def is_divergence_free(self) -> bool:
+        """Symbolic check that ``simplify(div u) == 0``; FieldError for a scalar field."""
+        self._require_vector()
+        div = sum(sympy.diff(e, s) for e, s in zip(self._exprs, _SYMBOLS[: self.dim], strict=True))
+        return sympy.simplify(div) == 0
+
+    def _require_vector(self) -> None:
+        if not self.vector:
+            raise FieldError(f"divergence needs a vector field, got scalar {self.components[0]!r}")

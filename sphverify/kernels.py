@@ -1,0 +1,237 @@
+"""Smoothing kernels W_h(r) = C_d h^-d w(r/h) and their radial derivatives.
+
+Every kernel is a radial shape ``w(q)`` with support ``q <= radius_scale`` and normalisation
+constants ``C_d`` chosen so that the integral of W_h over R^d is 1 (Dehnen & Aly 2012, MNRAS 425;
+constants checked against PySPH ``pysph/base/kernels.py`` — see notes/literature.md section 1).
+The shapes are numba ufuncs, so they run at compiled speed over arrays of pair distances.
+
+A user kernel is one call::
+
+    register_kernel(Kernel("my-kernel", 2.0, w, dwdq, norm={1: c1, 2: c2, 3: c3}))
+
+where ``w`` and ``dwdq`` accept numpy arrays of q.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numba
+import numpy as np
+
+__all__ = ["Kernel", "KERNELS", "register_kernel", "get_kernel"]
+
+_vec = numba.vectorize(["float64(float64)"], cache=True)
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """A radial SPH kernel.
+
+    Attributes
+    ----------
+    name : registry name used in scenes.
+    radius_scale : support radius in units of h.
+    w, dwdq : the shape w(q) and dw/dq, vectorised over arrays of q = r/h.
+    norm : C_d per dimension d, so that W_h(r) = C_d h^-d w(r/h) integrates to 1.
+    smoothness : number of continuous derivatives (beta of Quinlan et al. 2006).
+    formula : the shape in plain text, for ``sphverify list``.
+    w_1d, dwdq_1d : a different shape for 1-D, where the family has one (Wendland).
+    """
+
+    name: str
+    radius_scale: float
+    w: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    dwdq: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    norm: dict[int, float] = field(repr=False)
+    smoothness: int = 2
+    formula: str = ""
+    w_1d: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)
+    dwdq_1d: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)
+
+    def shape(self, dim: int) -> tuple[Callable, Callable]:
+        """(w, dw/dq) for dimension ``dim``: Wendland kernels use the 1-D functions in 1-D."""
+        if dim == 1 and self.w_1d is not None:
+            return self.w_1d, self.dwdq_1d
+        return self.w, self.dwdq
+
+    def value(self, r: np.ndarray, h: float, dim: int) -> np.ndarray:
+        """W_h(r) = C_d h^-d w(r/h)."""
+        return self.norm[dim] / h**dim * self.shape(dim)[0](np.asarray(r, dtype=float) / h)
+
+    def derivative(self, r: np.ndarray, h: float, dim: int) -> np.ndarray:
+        """dW_h/dr = C_d h^-(d+1) w'(r/h)."""
+        return self.norm[dim] / h ** (dim + 1) * self.shape(dim)[1](np.asarray(r, dtype=float) / h)
+
+    def support(self, h: float) -> float:
+        """Support radius radius_scale * h."""
+        return self.radius_scale * h
+
+
+KERNELS: dict[str, Kernel] = {}
+
+
+def register_kernel(kernel: Kernel) -> Kernel:
+    """Add ``kernel`` to the registry (replacing one of the same name) and return it."""
+    KERNELS[kernel.name] = kernel
+    return kernel
+
+
+def get_kernel(name: str) -> Kernel:
+    """Look a kernel up by name; KeyError names the valid choices."""
+    try:
+        return KERNELS[name]
+    except KeyError:
+        raise KeyError(f"unknown kernel '{name}' (valid: {', '.join(sorted(KERNELS))})") from None
+
+
+# --- M4 cubic B-spline (Monaghan & Lattanzio 1985), support 2h -------------------------------
+@_vec
+def _cubic_w(q):
+    if q < 1.0:
+        return 0.25 * (2.0 - q) ** 3 - (1.0 - q) ** 3
+    if q < 2.0:
+        return 0.25 * (2.0 - q) ** 3
+    return 0.0
+
+
+@_vec
+def _cubic_dw(q):
+    if q < 1.0:
+        return -0.75 * (2.0 - q) ** 2 + 3.0 * (1.0 - q) ** 2
+    if q < 2.0:
+        return -0.75 * (2.0 - q) ** 2
+    return 0.0
+
+
+# --- M6 quintic B-spline, support 3h ----------------------------------------------------------
+@_vec
+def _quintic_w(q):
+    if q >= 3.0:
+        return 0.0
+    s = (3.0 - q) ** 5
+    if q < 2.0:
+        s -= 6.0 * (2.0 - q) ** 5
+    if q < 1.0:
+        s += 15.0 * (1.0 - q) ** 5
+    return s
+
+
+@_vec
+def _quintic_dw(q):
+    if q >= 3.0:
+        return 0.0
+    s = -5.0 * (3.0 - q) ** 4
+    if q < 2.0:
+        s += 30.0 * (2.0 - q) ** 4
+    if q < 1.0:
+        s -= 75.0 * (1.0 - q) ** 4
+    return s
+
+
+# --- Wendland (1995) in the SPH convention H = 2h, q = r/h in [0, 2] ---------------------------
+# 1-D uses the 1-D Wendland functions, 2-D/3-D the multi-D ones (Dehnen & Aly 2012, table 1).
+@_vec
+def _wc2_1d_w(q):
+    return (1.0 - 0.5 * q) ** 3 * (1.5 * q + 1.0) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc2_1d_dw(q):
+    return -3.0 * q * (1.0 - 0.5 * q) ** 2 if q < 2.0 else 0.0
+
+
+@_vec
+def _wc2_w(q):
+    return (1.0 - 0.5 * q) ** 4 * (2.0 * q + 1.0) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc2_dw(q):
+    return -5.0 * q * (1.0 - 0.5 * q) ** 3 if q < 2.0 else 0.0
+
+
+@_vec
+def _wc4_1d_w(q):
+    s = 0.5 * q
+    return (1.0 - s) ** 5 * (1.0 + 5.0 * s + 8.0 * s * s) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc4_1d_dw(q):
+    s = 0.5 * q
+    return 0.5 * (-14.0 * s * (1.0 - s) ** 4 * (1.0 + 4.0 * s)) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc4_w(q):
+    s = 0.5 * q
+    return (1.0 - s) ** 6 * (1.0 + 6.0 * s + 35.0 / 3.0 * s * s) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc4_dw(q):
+    s = 0.5 * q
+    return 0.5 * (-56.0 / 3.0 * s * (1.0 - s) ** 5 * (1.0 + 5.0 * s)) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc6_1d_w(q):
+    s = 0.5 * q
+    return (1.0 - s) ** 7 * (1.0 + 7.0 * s + 19.0 * s * s + 21.0 * s**3) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc6_1d_dw(q):
+    s = 0.5 * q
+    return 0.5 * (-6.0 * s * (1.0 - s) ** 6 * (35.0 * s * s + 18.0 * s + 3.0)) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc6_w(q):
+    s = 0.5 * q
+    return (1.0 - s) ** 8 * (1.0 + 8.0 * s + 25.0 * s * s + 32.0 * s**3) if q < 2.0 else 0.0
+
+
+@_vec
+def _wc6_dw(q):
+    s = 0.5 * q
+    return 0.5 * (-22.0 * s * (1.0 - s) ** 7 * (16.0 * s * s + 7.0 * s + 1.0)) if q < 2.0 else 0.0
+
+
+# --- Gaussian exp(-q^2) truncated at q = 3 and renormalised (notes section 1.3) --------------
+@_vec
+def _gauss_w(q):
+    return math.exp(-q * q) if q < 3.0 else 0.0
+
+
+@_vec
+def _gauss_dw(q):
+    return -2.0 * q * math.exp(-q * q) if q < 3.0 else 0.0
+
+
+_PI = math.pi
+register_kernel(Kernel(
+    "cubic", 2.0, _cubic_w, _cubic_dw, {1: 2 / 3, 2: 10 / (7 * _PI), 3: 1 / _PI}, 2,
+    "(2-q)^3/4 - (1-q)^3 [q<1]; (2-q)^3/4 [q<2]  (M4 B-spline)"))
+register_kernel(Kernel(
+    "quintic", 3.0, _quintic_w, _quintic_dw, {1: 1 / 120, 2: 7 / (478 * _PI), 3: 1 / (120 * _PI)},
+    4, "(3-q)^5 - 6(2-q)^5 + 15(1-q)^5 (pieces)  (M6 B-spline)"))
+register_kernel(Kernel(
+    "gaussian", 3.0, _gauss_w, _gauss_dw,
+    {1: 1 / (math.sqrt(_PI) * math.erf(3.0)),
+     2: 1 / (_PI * (1 - math.exp(-9.0))),
+     3: 1 / (_PI**1.5 * (math.erf(3.0) - 6 * math.exp(-9.0) / math.sqrt(_PI)))},
+    0, "exp(-q^2), q<3, renormalised (jumps at 3h: a ~1e-4 gradient floor)"))
+register_kernel(Kernel(
+    "wendland-c2", 2.0, _wc2_w, _wc2_dw, {1: 5 / 8, 2: 7 / (4 * _PI), 3: 21 / (16 * _PI)}, 2,
+    "(1-q/2)^3 (1+3q/2) in 1-D; (1-q/2)^4 (1+2q) in 2-D/3-D", _wc2_1d_w, _wc2_1d_dw))
+register_kernel(Kernel(
+    "wendland-c4", 2.0, _wc4_w, _wc4_dw, {1: 3 / 4, 2: 9 / (4 * _PI), 3: 495 / (256 * _PI)}, 4,
+    "(1-s)^5 (1+5s+8s^2) in 1-D; (1-s)^6 (1+6s+35s^2/3); s = q/2", _wc4_1d_w, _wc4_1d_dw))
+register_kernel(Kernel(
+    "wendland-c6", 2.0, _wc6_w, _wc6_dw, {1: 55 / 64, 2: 39 / (14 * _PI), 3: 1365 / (512 * _PI)},
+    6, "(1-s)^7 (1+7s+19s^2+21s^3) in 1-D; (1-s)^8 (1+8s+25s^2+32s^3); s = q/2",
+    _wc6_1d_w, _wc6_1d_dw))

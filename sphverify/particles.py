@@ -1,0 +1,89 @@
+"""Particle sets filling a domain: cartesian (cell-centred), hexagonal (2-D) and jittered lattices.
+
+Conventions (DESIGN.md): the ``cartesian`` lattice puts particles at the cell centres of a grid of
+spacing eps aligned with the domain, so a flat wall is eps/2 from the first row, and each particle's
+volume is its cell's. On each axis the spacing is L / round(L / eps), so that both walls sit half a
+cell away; the spacing actually used is reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import Box
+
+__all__ = ["ParticleSet", "LATTICES", "fill"]
+
+
+@dataclass(frozen=True)
+class ParticleSet:
+    """Positions ``x`` (n, d), volumes ``volume`` (n,), and the spacing used on each axis."""
+
+    x: np.ndarray
+    volume: np.ndarray
+    spacing: tuple[float, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.x)
+
+    @property
+    def eps(self) -> float:
+        """The largest spacing used (the eps of the resolution path, after rounding to the box)."""
+        return max(self.spacing)
+
+
+def _cells(box: Box, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    counts = np.maximum(1, np.rint(box.lengths / eps)).astype(int)
+    return counts, box.lengths / counts
+
+
+def cartesian(box: Box, eps: float, jitter: float = 0.0, seed: int = 0) -> ParticleSet:
+    """Cell centres of the grid of spacing ~eps; volume = the cell's."""
+    counts, dx = _cells(box, eps)
+    axes = [box.lo[k] + (np.arange(counts[k]) + 0.5) * dx[k] for k in range(box.dim)]
+    x = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    return ParticleSet(x, np.full(len(x), float(np.prod(dx))), tuple(dx))
+
+
+def hexagonal(box: Box, eps: float, jitter: float = 0.0, seed: int = 0) -> ParticleSet:
+    """2-D hexagonal lattice: rows eps*sqrt(3)/2 apart, alternate rows shifted by half a spacing.
+
+    Row spacing dy = Ly / round(Ly / (eps sqrt(3)/2)), in-row spacing dx = Lx / round(Lx / eps);
+    even rows sit at x = (i + 1/4) dx, odd rows at (i + 3/4) dx, so each particle owns a dx x dy
+    box and the volumes tile the domain exactly.
+    """
+    if box.dim != 2:
+        raise ValueError("the hexagonal lattice is 2-D only")
+    nx = max(1, round(box.lengths[0] / eps))
+    ny = max(1, round(box.lengths[1] / (eps * np.sqrt(3.0) / 2.0)))
+    dx, dy = box.lengths[0] / nx, box.lengths[1] / ny
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    x = box.lo[0] + (i + 0.25 + 0.5 * (j % 2)) * dx
+    y = box.lo[1] + (j + 0.5) * dy
+    pts = np.stack([x.ravel(), y.ravel()], axis=1)
+    return ParticleSet(pts, np.full(len(pts), dx * dy), (dx, dy))
+
+
+def jittered(box: Box, eps: float, jitter: float = 0.25, seed: int = 0) -> ParticleSet:
+    """Cartesian lattice with each coordinate moved by U(-jitter, jitter) * spacing.
+
+    With jitter < 1/2 every particle stays inside its own cell, so volumes stay the cell's.
+    The generator is seeded by (seed, number of cells): the same scene gives the same set.
+    """
+    base = cartesian(box, eps)
+    rng = np.random.default_rng([seed, base.n])
+    dx = np.asarray(base.spacing)
+    x = base.x + rng.uniform(-jitter, jitter, size=base.x.shape) * dx
+    return ParticleSet(x, base.volume, base.spacing)
+
+
+LATTICES = {"cartesian": cartesian, "hexagonal": hexagonal, "jittered": jittered}
+
+
+def fill(box: Box, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
+         seed: int = 0) -> ParticleSet:
+    """Fill ``box`` with particles of spacing ~eps on the named lattice."""
+    return LATTICES[lattice](box, eps, jitter=jitter, seed=seed)

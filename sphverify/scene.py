@@ -1,0 +1,287 @@
+"""Scenes: the TOML description of one study, validated key by key.
+
+Every problem is reported as one ``SceneError`` line naming the key path and, for names, the valid
+choices — the command line turns it into exit code 2. The schema (DESIGN.md, issue 2):
+
+    name, dim, description?
+    [domain]          kind (interval | rectangle | box), bounds, periodic? (bool or one per axis)
+    [field]           kind = "analytic", u = "expr" and/or v = ["expr", ...], boundary
+    [discretization]  kernels, h, and one path: h_over_eps | eps_exponent (+ eps_coefficient) |
+                      eps (a list, with a single h); lattice, jitter, seed
+    [study]           operators ("gradient" = every variant, "gradient/difference" = one), treatments
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from . import boundary, operators
+from .fields import AnalyticField, FieldError
+from .kernels import KERNELS
+
+__all__ = ["Scene", "Level", "SceneError", "load_scene", "scene_from_dict"]
+
+MAX_PARTICLES = 4_000_000
+DOMAIN_KINDS = ("interval", "rectangle", "box")
+FIELD_KINDS = ("analytic",)
+BOUNDARY_KINDS = ("dirichlet", "neumann")
+LATTICES = ("cartesian", "hexagonal", "jittered")
+
+
+class SceneError(ValueError):
+    """A scene that cannot be run; the message is one line naming the key."""
+
+
+@dataclass(frozen=True)
+class Level:
+    """One resolution: smoothing length h and particle spacing eps."""
+
+    h: float
+    eps: float
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene. ``to_dict`` gives back a plain, serialisable dict."""
+
+    name: str
+    dim: int
+    domain: dict
+    field: dict
+    kernels: tuple[str, ...]
+    levels: tuple[Level, ...]
+    path: str
+    operators: tuple[tuple[str, str], ...]
+    treatments: tuple[str, ...]
+    lattice: str = "cartesian"
+    jitter: float = 0.0
+    seed: int = 0
+    description: str = ""
+    source: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def to_dict(self) -> dict:
+        return self.source or asdict(self)
+
+    @property
+    def abscissa(self) -> str:
+        """What the orders are fitted against: ``h``, or ``eps`` on a fixed-h path."""
+        return "eps" if self.path == "fixed-h" else "h"
+
+
+def _fail(path: str, msg: str):
+    raise SceneError(f"{path}: {msg}")
+
+
+def _check_keys(table: dict, allowed: set[str], path: str) -> None:
+    for k in table:
+        if k not in allowed:
+            _fail(f"{path}.{k}" if path else k,
+                  f"unknown key (valid: {', '.join(sorted(allowed))})")
+
+
+def _get(table: dict, key: str, kind, path: str, default: Any = ..., choices=None):
+    full = f"{path}.{key}" if path else key
+    if key not in table:
+        if default is ...:
+            _fail(full, "missing")
+        return default
+    value = table[key]
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if isinstance(value, bool) and bool not in kinds:
+        _fail(full, f"expected {kinds[0].__name__}, got a boolean")
+    if not isinstance(value, kinds):
+        _fail(full, f"expected {' or '.join(k.__name__ for k in kinds)}, "
+                    f"got {type(value).__name__} {value!r}")
+    if choices is not None and value not in choices:
+        _fail(full, f"unknown value '{value}' (valid: {', '.join(choices)})")
+    return value
+
+
+def _floats(value, path: str) -> list[float]:
+    items = value if isinstance(value, list) else [value]
+    out = []
+    for i, v in enumerate(items):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            _fail(f"{path}[{i}]", f"expected a finite number, got {v!r}")
+        out.append(float(v))
+    return out
+
+
+def _domain(t: dict, dim: int) -> dict:
+    _check_keys(t, {"kind", "bounds", "periodic"}, "domain")
+    kind = _get(t, "kind", str, "domain", choices=DOMAIN_KINDS)
+    want = {"interval": 1, "rectangle": 2, "box": 3}[kind]
+    if want != dim:
+        _fail("domain.kind", f"'{kind}' is {want}-D but dim = {dim}")
+    bounds = _get(t, "bounds", list, "domain")
+    rows = [bounds] if dim == 1 and bounds and not isinstance(bounds[0], list) else bounds
+    if len(rows) != dim:
+        _fail("domain.bounds", f"expected {dim} [lo, hi] pair(s), got {bounds!r}")
+    lo, hi = [], []
+    for k, row in enumerate(rows):
+        pair = _floats(row, f"domain.bounds[{k}]") if isinstance(row, list) else None
+        if pair is None or len(pair) != 2 or not pair[0] < pair[1]:
+            _fail(f"domain.bounds[{k}]", f"expected [lo, hi] with lo < hi, got {row!r}")
+        lo.append(pair[0])
+        hi.append(pair[1])
+    periodic = _get(t, "periodic", (bool, list), "domain", False)
+    periodic = [periodic] * dim if isinstance(periodic, bool) else periodic
+    if len(periodic) != dim or not all(isinstance(p, bool) for p in periodic):
+        _fail("domain.periodic", f"expected a boolean or {dim} booleans, got {periodic!r}")
+    return {"kind": kind, "lo": lo, "hi": hi, "periodic": list(periodic)}
+
+
+def _field(t: dict, dim: int) -> dict:
+    _check_keys(t, {"kind", "u", "v", "boundary"}, "field")
+    kind = _get(t, "kind", str, "field", "analytic", choices=FIELD_KINDS)
+    out = {"kind": kind, "boundary": _get(t, "boundary", str, "field", "dirichlet",
+                                          choices=BOUNDARY_KINDS)}
+    if "u" not in t and "v" not in t:
+        _fail("field", "needs a scalar field u = \"...\" or a vector field v = [...]")
+    for key in ("u", "v"):
+        if key not in t:
+            continue
+        value = _get(t, key, str if key == "u" else list, "field")
+        if key == "v" and (len(value) != dim or not all(isinstance(s, str) for s in value)):
+            _fail("field.v", f"expected {dim} expression strings, got {value!r}")
+        try:
+            AnalyticField.from_text(value, dim)
+        except FieldError as e:
+            _fail(f"field.{key}", str(e))
+        out[key] = value
+    return out
+
+
+def _levels(t: dict) -> tuple[list[Level], str]:
+    h = _floats(_get(t, "h", (list, int, float), "discretization"), "discretization.h")
+    paths = [k for k in ("h_over_eps", "eps_exponent", "eps") if k in t]
+    if len(paths) != 1:
+        _fail("discretization", "give exactly one refinement path: h_over_eps, "
+                                "eps_exponent (with eps_coefficient), or eps (with a single h)")
+    if any(v <= 0 for v in h):
+        _fail("discretization.h", "every h must be positive")
+    if paths[0] == "h_over_eps":
+        ratio = _floats(_get(t, "h_over_eps", (int, float), "discretization"),
+                        "discretization.h_over_eps")[0]
+        levels, path = [Level(v, v / ratio) for v in h], f"h/eps={ratio:g}"
+    elif paths[0] == "eps_exponent":
+        p = _floats(_get(t, "eps_exponent", (int, float), "discretization"),
+                    "discretization.eps_exponent")[0]
+        c = _floats(_get(t, "eps_coefficient", (int, float), "discretization", 1.0),
+                    "discretization.eps_coefficient")[0]
+        levels, path = [Level(v, c * v**p) for v in h], f"eps={c:g}h^{p:g}"
+    else:
+        if len(h) != 1:
+            _fail("discretization.h", "a fixed-h path (eps = [...]) takes a single h")
+        eps = _floats(_get(t, "eps", list, "discretization"), "discretization.eps")
+        levels, path = [Level(h[0], e) for e in eps], "fixed-h"
+    if len(levels) < 2:
+        _fail("discretization", "an order needs at least two resolutions")
+    for i, lv in enumerate(levels):
+        if lv.eps <= 0:
+            _fail(f"discretization (level {i})", "eps must be positive")
+        if lv.h < lv.eps:
+            _fail(f"discretization (level {i})",
+                  f"h = {lv.h:g} is smaller than the particle spacing eps = {lv.eps:g} allows "
+                  f"(h/eps = {lv.h / lv.eps:.3g} < 1)")
+    return levels, path
+
+
+def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
+    known = sorted({o for o, _ in operators.OPERATORS})
+    out = []
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            _fail(f"study.operators[{i}]", f"expected a string, got {name!r}")
+        op, _, variant = name.partition("/")
+        if op not in known:
+            _fail(f"study.operators[{i}]", f"unknown operator '{op}' (valid: {', '.join(known)})")
+        forms = [operators.OPERATORS[k] for k in sorted(operators.OPERATORS) if k[0] == op]
+        if variant:
+            valid = [f.variant for f in forms]
+            if variant not in valid:
+                _fail(f"study.operators[{i}]",
+                      f"unknown variant '{variant}' of {op} (valid: {', '.join(valid)})")
+            forms = [f for f in forms if f.variant == variant]
+        usable = [f for f in forms if (f.acts_on == "scalar" and has_u)
+                  or (f.acts_on == "vector" and has_v)]
+        if not usable:
+            need = "a vector field v" if forms[0].acts_on == "vector" else "a scalar field u"
+            _fail(f"study.operators[{i}]", f"'{name}' needs {need} in [field]")
+        out += [(f.operator, f.variant) for f in usable if (f.operator, f.variant) not in out]
+    return out
+
+
+def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
+    """Validate a scene given as a plain dict (the parsed TOML)."""
+    _check_keys(data, {"name", "dim", "description", "domain", "field", "discretization",
+                       "study"}, "")
+    name = _get(data, "name", str, "")
+    dim = _get(data, "dim", int, "", choices=(1, 2, 3))
+    for section in ("domain", "field", "discretization", "study"):
+        _get(data, section, dict, "")
+    domain = _domain(data["domain"], dim)
+    fld = _field(data["field"], dim)
+    disc = data["discretization"]
+    _check_keys(disc, {"kernels", "h", "h_over_eps", "eps_exponent", "eps_coefficient", "eps",
+                       "lattice", "jitter", "seed"}, "discretization")
+    kernels = _get(disc, "kernels", list, "discretization")
+    for i, k in enumerate(kernels):
+        if k not in KERNELS:
+            _fail(f"discretization.kernels[{i}]",
+                  f"unknown kernel '{k}' (valid: {', '.join(sorted(KERNELS))})")
+    if not kernels:
+        _fail("discretization.kernels", "name at least one kernel")
+    levels, path = _levels(disc)
+    lattice = _get(disc, "lattice", str, "discretization", "cartesian", choices=LATTICES)
+    if lattice == "hexagonal" and dim != 2:
+        _fail("discretization.lattice", "the hexagonal lattice is 2-D only")
+    jitter = float(_get(disc, "jitter", (int, float), "discretization",
+                        0.25 if lattice == "jittered" else 0.0))
+    if not 0.0 <= jitter < 0.5 or (jitter and lattice != "jittered"):
+        _fail("discretization.jitter", "a fraction of eps in [0, 0.5), with lattice = 'jittered'")
+    seed = _get(disc, "seed", int, "discretization", 0)
+    volume = math.prod(h - lo for lo, h in zip(domain["lo"], domain["hi"]))
+    worst = volume / min(lv.eps for lv in levels) ** dim
+    if worst > MAX_PARTICLES:
+        _fail("discretization", f"the finest level needs ~{worst:.2g} particles "
+                                f"(more than {MAX_PARTICLES:.0e}); coarsen h or eps")
+    study = data["study"]
+    _check_keys(study, {"operators", "treatments"}, "study")
+    ops = _operators(_get(study, "operators", list, "study"), "u" in fld, "v" in fld)
+    treatments = _get(study, "treatments", list, "study")
+    periodic_all = all(domain["periodic"])
+    for i, t in enumerate(treatments):
+        if t not in boundary.TREATMENTS:
+            _fail(f"study.treatments[{i}]",
+                  f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")
+        if boundary.TREATMENTS[t].needs_walls == periodic_all:
+            _fail(f"study.treatments[{i}]",
+                  f"'{t}' needs a domain with walls" if periodic_all else
+                  f"'{t}' is the free-space control: it needs a fully periodic domain")
+    if not ops or not treatments:
+        _fail("study", "name at least one operator and one treatment")
+    return Scene(name=name, dim=dim, domain=domain, field=fld, kernels=tuple(kernels),
+                 levels=tuple(levels), path=path, operators=tuple(ops),
+                 treatments=tuple(treatments), lattice=lattice, jitter=jitter, seed=seed,
+                 description=_get(data, "description", str, "", ""), source=data)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene file; every problem is one SceneError line."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SceneError(f"{path}: no such scene file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise SceneError(f"{path}: not valid TOML ({e})") from None
+    try:
+        return scene_from_dict(data, str(path))
+    except SceneError as e:
+        raise SceneError(f"{path}: {e}") from None

@@ -1,0 +1,180 @@
+"""Expand a scene into tasks and run them: the errors of every treatment x operator per level.
+
+A task is one (scene, kernel, level): a plain dict, so it can go to any
+``concurrent.futures.Executor`` (a process pool, or a Dask ``Client.get_executor()``). Within a
+task the particles, the images and the neighbour search are made once and shared by every
+treatment and operator; nothing a scene does not ask for is built (no ghosts without a ghost
+treatment, no operator that is not listed).
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import scipy.sparse as sp
+
+from . import __version__, analysis, boundary, neighbors, operators
+from .boundary.images import make_images
+from .fields import AnalyticField
+from .geometry import Box
+from .kernels import get_kernel
+from .particles import fill
+from .scene import Scene, scene_from_dict
+
+__all__ = ["Study", "tasks", "run_task", "run", "REGIONS", "NORMS"]
+
+REGIONS = analysis.REGIONS
+NORMS = analysis.NORMS
+
+
+@dataclass
+class Study:
+    """What a run gives: one row per case and level, and one per case, region and norm."""
+
+    scene_names: list[str]
+    results: pd.DataFrame
+    orders: pd.DataFrame
+
+
+def tasks(scene: Scene) -> list[dict]:
+    """One serialisable task per kernel and level."""
+    return [{"scene": scene.to_dict(), "kernel": k, "level": i}
+            for k in scene.kernels for i in range(len(scene.levels))]
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What a level shares between treatments and operators."""
+
+    box: Box
+    x: np.ndarray
+    volume: np.ndarray
+    radius: float
+    fluid: operators.Block
+    images: object | None
+    image_block: operators.Block | None
+    band: np.ndarray
+    seconds: float
+
+
+def prepare(scene: Scene, kernel_name: str, h: float, eps: float) -> Setup:
+    """Particles, images (only when needed) and the one neighbour search per particle set."""
+    t0 = time.perf_counter()
+    d = scene.domain
+    box = Box(tuple(d["lo"]), tuple(d["hi"]), tuple(d["periodic"]))
+    kernel = get_kernel(kernel_name)
+    parts = fill(box, eps, scene.lattice, scene.jitter, scene.seed)
+    radius = kernel.support(h)
+    ghosts = any(boundary.get_treatment(t).ghosts for t in scene.treatments)
+    fluid = operators.make_block(parts.x, parts.x, parts.volume,
+                                 neighbors.pairs(parts.x, parts.x, radius), kernel, h)
+    images = image_block = None
+    if ghosts or any(box.periodic):
+        images = make_images(box, parts.x, parts.volume, radius, walls=ghosts)
+        image_block = operators.make_block(parts.x, images.y, images.volume,
+                                           neighbors.pairs(parts.x, images.y, radius), kernel, h)
+    band = box.wall_distance(parts.x) < radius
+    return Setup(box, parts.x, parts.volume, radius, fluid, images, image_block, band,
+                 time.perf_counter() - t0)
+
+
+def _fields(scene: Scene) -> dict[str, AnalyticField]:
+    f = scene.field
+    out = {}
+    if "u" in f:
+        out["scalar"] = AnalyticField.from_text(f["u"], scene.dim)
+    if "v" in f:
+        out["vector"] = AnalyticField.from_text(f["v"], scene.dim)
+    return out
+
+
+def closure(treatment: boundary.Treatment, s: Setup, field, neumann: bool):
+    """The source blocks of a treatment and the affine maps u_b = P_b u + a_b onto them."""
+    ncomp = field.n_components
+    n = len(s.x)
+    blocks = [s.fluid]
+    maps = [(sp.identity(ncomp * n, format="csr"), np.zeros(ncomp * n))]
+    if s.images is not None:
+        keep = ~s.images.wall_mask() if not treatment.ghosts else np.ones(s.images.n, bool)
+        blocks.append(s.image_block.scaled(source_mask=keep.astype(float)))
+        data = boundary.BoundaryData(s.box, field, neumann)
+        maps.append(boundary.extension(treatment, s.images, n, data, ncomp))
+    if treatment.shepard:
+        gamma = sum(np.asarray(b.matrix(b.w).sum(axis=1)).ravel() for b in blocks)
+        blocks = [b.scaled(row_factor=1.0 / gamma) for b in blocks]
+    return blocks, maps
+
+
+def affine(op: operators.Assembled, maps) -> tuple[sp.csr_matrix, np.ndarray]:
+    """M = sum_b R_b P_b + S and c = sum_b R_b a_b: the operator on the fluid unknowns."""
+    M = op.S + sum(R @ P for R, (P, _) in zip(op.R, maps))
+    c = sum(R @ a for R, (_, a) in zip(op.R, maps))
+    return M.tocsr(), c
+
+
+def _norms(err: np.ndarray, volume: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+    if not mask.any():
+        return float("nan"), float("nan")
+    e = err[mask]
+    return float(e.max()), float(np.sqrt(np.sum(volume[mask] * e**2)))
+
+
+def run_task(task: dict) -> list[dict]:
+    """Errors of every treatment x operator of one (scene, kernel, level): a pure function."""
+    scene = scene_from_dict(task["scene"])
+    level = scene.levels[task["level"]]
+    s = prepare(scene, task["kernel"], level.h, level.eps)
+    fields = _fields(scene)
+    neumann = scene.field["boundary"] == "neumann"
+    n = len(s.x)
+    regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
+    rows = []
+    for tname in scene.treatments:
+        treatment = boundary.get_treatment(tname)
+        closed = {}
+        for opname, variant in scene.operators:
+            t0 = time.perf_counter()
+            form = operators.get_operator(opname, variant)
+            field = fields[form.acts_on]
+            if form.acts_on not in closed:
+                closed[form.acts_on] = closure(treatment, s, field, neumann)
+            blocks, maps = closed[form.acts_on]
+            M, c = affine(operators.assemble(form, blocks, s.x), maps)
+            u = field.value(s.x).T.ravel()
+            got = (M @ u + c).reshape(-1, n).T
+            exact = form.exact(field, s.x).reshape(n, -1)
+            err = np.linalg.norm(got - exact, axis=1)
+            scale = float(np.max(np.linalg.norm(exact, axis=1))) or 1.0
+            row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
+                   "operator": opname, "variant": variant, "treatment": tname,
+                   "level": "discrete", "path": scene.path, "h": level.h,
+                   "eps": max(s.box.lengths / np.rint(s.box.lengths / level.eps)),
+                   "n_particles": n, "n_band": int(s.band.sum())}
+            for region, mask in regions.items():
+                linf, l2 = _norms(err, s.volume, mask)
+                row[f"err_linf_{region}"], row[f"err_l2_{region}"] = linf, l2
+                row[f"rel_linf_{region}"], row[f"rel_l2_{region}"] = linf / scale, l2 / scale
+            row.update({"ref_err": 0.0, "time_s": s.seconds + time.perf_counter() - t0,
+                        "status": "ok", "version": __version__})
+            row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
+            rows.append(row)
+    return rows
+
+
+def run(scene: Scene | list[Scene], executor: str | Executor = "serial") -> Study:
+    """Run one or more scenes: ``executor`` is "serial", "processes" or any Executor."""
+    scenes = scene if isinstance(scene, list) else [scene]
+    todo = [t for sc in scenes for t in tasks(sc)]
+    if executor == "serial":
+        chunks = [run_task(t) for t in todo]
+    elif executor == "processes":
+        with ProcessPoolExecutor() as pool:
+            chunks = list(pool.map(run_task, todo))
+    else:
+        chunks = list(executor.map(run_task, todo))
+    results = pd.DataFrame([r for chunk in chunks for r in chunk])
+    return Study([sc.name for sc in scenes], results, analysis.orders_table(results))
