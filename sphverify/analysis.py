@@ -28,8 +28,9 @@ class VerdictRules:
     ref_ratio: float = 10.0
     zero_order: float = 0.3
     divergent_order: float = -0.5
-    rise_order: float = 0.8
     spread: float = 0.5
+    drop: float = 10.0
+    floor_rel: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.window < 2:
@@ -160,10 +161,10 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFi
     ``exact`` (every ``rel <= roundoff``); ``reference-limited`` (finest ``err <= ref_ratio *``
     finest ``ref_err``, or that ``ref_err`` unknown/non-finite); else by the fitted order ``p``
     over the finest ``window`` levels: ``divergent`` (``p <= divergent_order``); flat
-    (``|p| < zero_order``): ``saturated`` if the first pairwise order of the whole sequence is
-    ``>= rise_order`` and the last ``< zero_order`` (the fixed-ratio discretisation floor of
-    Quinlan et al. 2006, IJNME 66, 2064; ``floor`` = finest error, order nan), otherwise
-    ``inconsistent``; mildly growing (``p <= -zero_order``): ``divergent`` if the last pairwise
+    (``|p| < zero_order``): ``saturated`` if the error first fell by the factor ``drop`` (coarsest over
+    smallest) and then flattened (the fixed-ratio discretisation floor of Quinlan et al. 2006, IJNME 66, 2064), or
+    sits below ``floor_rel`` of the field from the start; ``floor`` = finest error, order nan;
+    otherwise ``inconsistent`` (the error stays O(1) relative to the field); mildly growing (``p <= -zero_order``): ``divergent`` if the last pairwise
     order is ``< -zero_order``, else ``not-asymptotic``; positive (``p >= zero_order``):
     ``not-asymptotic`` if the pairwise orders inside the window spread by more than
     ``spread``, else ``consistent``. A non-finite fit is ``not-asymptotic``.
@@ -204,7 +205,7 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFi
     if p <= rules.divergent_order:
         return fit("divergent")
     if abs(p) < rules.zero_order:
-        if pw[0] >= rules.rise_order and pw[-1] < rules.zero_order:
+        if err[0] >= rules.drop * err.min() or rel[-1] < rules.floor_rel:
             return OrderFit("saturated", np.nan, np.nan, pairwise, float(err[-1]), n)
         return fit("inconsistent")
     if p < 0:

@@ -10,6 +10,7 @@ as the baseline in the benchmark.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -29,7 +30,7 @@ class Pairs:
     def n_pairs(self) -> int:
         return len(self.indices)
 
-    @property
+    @cached_property
     def rows(self) -> np.ndarray:
         """The query index of every pair."""
         return np.repeat(np.arange(len(self.indptr) - 1), np.diff(self.indptr))
@@ -108,8 +109,8 @@ def pairs(x: np.ndarray, y: np.ndarray, radius: float) -> Pairs:
     x3 = np.ascontiguousarray(x3[qorder])
     r2 = float(radius) ** 2
     empty = np.zeros(0, np.int64)
-    counts = _walk(x3, qorder, y3, order, start, lo, cell, ncell, r2, np.zeros(len(x3) + 1, np.int64),
-                   empty, False)
+    counts = _walk(x3, qorder, y3, order, start, lo, cell, ncell, r2,
+                   np.zeros(len(x3) + 1, np.int64), empty, False)
     indptr = np.zeros(len(x3) + 1, np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], np.int64)

@@ -5,14 +5,16 @@ K_ij = -W'(r)/r >= 0. Every operator is assembled from *blocks*: one block per s
 (the fluid, its periodic images, its wall ghosts). A block carries, per pair, the volume-weighted
 kernel ``w = V_j W_ij`` and ``f = V_j W'(r_ij)/r_ij`` (so V_j grad_i W_ij = f x_ij).
 
-An operator is the pair (R_b per block, S): its value at the targets is
+An operator is a table of scalar entries, each a set of per-pair coefficients on every block plus
+a diagonal on the targets' own values (the ``- u_i`` of the difference forms). Its value is
 
     sum_b R_b u_b + S u_t,
 
-with u_b the values on block b's sources and u_t the targets' own values (the ``- u_i`` of the
-difference forms). Composed with the map u_b = P_b u + a_b from the fluid unknowns to the source
-values (see ``boundary``), this is the affine operator  M u + c,  M = sum_b R_b P_b + S,
-c = sum_b R_b a_b — the same matrix the numbers come from and the stability analysis uses.
+with u_b the values on block b's sources. ``Assembled.apply`` evaluates it by compiled mat-vecs;
+``Assembled.matrices`` returns the very same coefficients as sparse R_b and S. Composed with the
+map u_b = P_b u + a_b from the fluid unknowns to the source values (see ``boundary``), it is the
+affine operator  M u + c,  M = sum_b R_b P_b + S,  c = sum_b R_b a_b — the matrix the stability
+analysis uses, built from the same numbers.
 Vector quantities are stacked component-major: [all x-components, all y-components, ...].
 
 Forms (Monaghan 2005, Rep. Prog. Phys. 68; Bonet & Lok 1999, CMAME 180; Morris, Fox & Zhu 1997,
@@ -35,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -64,6 +67,14 @@ class Block:
         p = self.pairs
         return sp.csr_matrix((data, p.indices, p.indptr), shape=(self.n_targets, p.n_sources))
 
+    def rowsum(self, data: np.ndarray) -> np.ndarray:
+        """sum_j data_ij for every target i."""
+        return _csr_rowsum(self.pairs.indptr, data)
+
+    def matvec(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """sum_j data_ij v_j for every target i."""
+        return _csr_matvec(self.pairs.indptr, self.pairs.indices, data, v)
+
     def scaled(self, row_factor: np.ndarray | None = None,
                source_mask: np.ndarray | None = None) -> "Block":
         """Rows scaled by ``row_factor`` (Shepard) and/or pairs to masked-out sources zeroed."""
@@ -75,101 +86,148 @@ class Block:
         return Block(self.pairs, self.dx, self.w * s, self.f * s, self.y)
 
 
+@numba.njit(parallel=True, cache=True)
+def _csr_matvec(indptr, indices, data, v):
+    n = len(indptr) - 1
+    out = np.zeros(n)
+    for i in numba.prange(n):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += data[k] * v[indices[k]]
+        out[i] = s
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _csr_rowsum(indptr, data):
+    n = len(indptr) - 1
+    out = np.zeros(n)
+    for i in numba.prange(n):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += data[k]
+        out[i] = s
+    return out
+
+
 def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, kernel: Kernel,
                h: float) -> Block:
-    """Kernel values on the pairs between targets ``x`` and sources ``y`` with volumes ``volume``."""
+    """Kernel values on the pairs between targets ``x`` and sources ``y`` (volumes ``volume``)."""
     rows, cols = pairs.rows, pairs.indices
     dx = x[rows] - y[cols]
     r = np.sqrt(np.einsum("ij,ij->i", dx, dx))
     dim = x.shape[1]
     v = volume[cols]
     w = v * kernel.value(r, h, dim)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = np.where(r > 0, v * kernel.derivative(r, h, dim) / np.where(r > 0, r, 1.0), 0.0)
+    f = np.zeros_like(r)
+    nz = r > 0
+    f[nz] = v[nz] * kernel.derivative(r[nz], h, dim) / r[nz]
     return Block(pairs, dx, w, f, y)
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One scalar entry of an operator: sum_b sum_j coef[b]_ij u_b,j + diag_i u_i."""
+
+    coef: list[np.ndarray]
+    diag: np.ndarray
 
 
 @dataclass
 class Assembled:
-    """sum_b R[b] u_b + S u_t for one operator (see the module docstring)."""
+    """An operator on ``blocks``: the (n_out x n_in) table of scalar entries.
 
-    R: list[sp.csr_matrix]
-    S: sp.csr_matrix
-    n_in: int       # components of the input field
-    n_out: int      # components of the result
+    ``apply`` gives its values; ``matrices`` the same operator as sparse matrices
+    (R_b per block and S, component-major) for the stability analysis.
+    """
+
+    entries: list[list[Entry]]
+    blocks: list[Block]
+
+    @property
+    def n_out(self) -> int:
+        return len(self.entries)
+
+    @property
+    def n_in(self) -> int:
+        return len(self.entries[0])
+
+    def apply(self, sources: list[np.ndarray], own: np.ndarray) -> np.ndarray:
+        """Values (n, n_out) from source values per block (n_src_b, n_in) and own values (n, n_in)."""
+        out = np.zeros((len(own), self.n_out))
+        for a, row in enumerate(self.entries):
+            for c, e in enumerate(row):
+                out[:, a] += e.diag * own[:, c]
+                for b, coef, u in zip(self.blocks, e.coef, sources):
+                    out[:, a] += b.matvec(coef, np.ascontiguousarray(u[:, c]))
+        return out
+
+    def matrices(self) -> tuple[list[sp.csr_matrix], sp.csr_matrix]:
+        """(R_b per block, S): sum_b R_b u_b + S u_t, vectors stacked component-major."""
+        R = [sp.bmat([[b.matrix(e.coef[ib]) for e in row] for row in self.entries], format="csr")
+             for ib, b in enumerate(self.blocks)]
+        S = sp.bmat([[sp.diags(e.diag) for e in row] for row in self.entries], format="csr")
+        return R, S
 
 
-Part = tuple[list[sp.csr_matrix], sp.csr_matrix]   # (R_b per block, S) of one scalar entry
+def _entry(blocks: list[Block], coef: Callable[[Block], np.ndarray], self_sign: float) -> Entry:
+    """sum_b sum_j coef_ij (u_j + self_sign u_i)."""
+    cs = [coef(b) for b in blocks]
+    return Entry(cs, self_sign * sum(b.rowsum(c) for b, c in zip(blocks, cs)))
 
 
-def _entry(blocks: list[Block], coef: Callable[[Block], np.ndarray], self_sign: float) -> Part:
-    """sum_b sum_j coef_ij (u_j + self_sign u_i): block matrices and self_sign * diag(row sums)."""
-    R = [b.matrix(coef(b)) for b in blocks]
-    rowsum = sum(np.asarray(m.sum(axis=1)).ravel() for m in R)
-    return R, sp.diags(self_sign * rowsum, format="csr")
+def _combine(entries: list[Entry], weights: np.ndarray, blocks: list[Block]) -> Entry:
+    """sum_k diag(weights[:, k]) entry_k: a row-wise linear combination of entries."""
+    coef = [sum(weights[b.pairs.rows, k] * e.coef[ib] for k, e in enumerate(entries))
+            for ib, b in enumerate(blocks)]
+    return Entry(coef, sum(weights[:, k] * e.diag for k, e in enumerate(entries)))
 
 
-def _stack(parts: list[list[Part]], nb: int) -> Assembled:
-    """Assemble the (n_out x n_in) table of scalar entries into component-major matrices."""
-    R = [sp.bmat([[e[0][ib] for e in row] for row in parts], format="csr") for ib in range(nb)]
-    S = sp.bmat([[e[1] for e in row] for row in parts], format="csr")
-    return Assembled(R, S, len(parts[0]), len(parts))
-
-
-def _grad_entries(blocks: list[Block], dim: int, form: str, x_t: np.ndarray) -> list[Part]:
+def _grad_entries(blocks: list[Block], dim: int, form: str, x_t: np.ndarray) -> list[Entry]:
     """Component k of sum V_j (u_j + s u_i) grad_i W_ij, s by form; Bonet-Lok corrected if asked."""
     sign = {"standard": 0.0, "difference": -1.0, "symmetric": 1.0, "corrected": -1.0}[form]
     parts = [_entry(blocks, lambda b, k=k: b.f * b.dx[:, k], sign) for k in range(dim)]
     if form != "corrected":
         return parts
-    L = _moment_inverse(blocks, dim, x_t)
-    return [
-        ([sum(sp.diags(L[:, a, k]) @ parts[k][0][ib] for k in range(dim))
-          for ib in range(len(blocks))],
-         sum(sp.diags(L[:, a, k]) @ parts[k][1] for k in range(dim)))
-        for a in range(dim)
-    ]
+    L = _moment_inverse(blocks, dim)
+    return [_combine(parts, L[:, a, :], blocks) for a in range(dim)]
 
 
-def _moment_inverse(blocks: list[Block], dim: int, x_t: np.ndarray) -> np.ndarray:
+def _moment_inverse(blocks: list[Block], dim: int) -> np.ndarray:
     """L_i = [sum V_j grad_i W_ij (x) (x_j - x_i)]^-1 over all blocks (Bonet & Lok 1999, eq. 45)."""
     M = np.zeros((blocks[0].n_targets, dim, dim))
     for b in blocks:
         for k in range(dim):
-            g = b.matrix(b.f * b.dx[:, k])
-            rowsum = np.asarray(g.sum(axis=1)).ravel()
             for m in range(dim):
-                M[:, k, m] += g @ b.y[:, m] - rowsum * x_t[:, m]
+                M[:, k, m] -= b.rowsum(b.f * b.dx[:, k] * b.dx[:, m])
     return np.linalg.inv(M)
 
 
 def _interpolation(blocks, dim, x_t):
-    return _stack([[_entry(blocks, lambda b: b.w, 0.0)]], len(blocks))
+    return Assembled([[_entry(blocks, lambda b: b.w, 0.0)]], blocks)
 
 
 def _gradient(form):
     def build(blocks, dim, x_t):
-        return _stack([[e] for e in _grad_entries(blocks, dim, form, x_t)], len(blocks))
+        return Assembled([[e] for e in _grad_entries(blocks, dim, form, x_t)], blocks)
     return build
 
 
 def _divergence(form):
     def build(blocks, dim, x_t):
-        return _stack([_grad_entries(blocks, dim, form, x_t)], len(blocks))
+        return Assembled([_grad_entries(blocks, dim, form, x_t)], blocks)
     return build
 
 
 def _morris(blocks, dim, x_t):
-    return _stack([[_entry(blocks, lambda b: -2.0 * b.f, -1.0)]], len(blocks))
+    return Assembled([[_entry(blocks, lambda b: -2.0 * b.f, -1.0)]], blocks)
 
 
 def _cleary(blocks, dim, x_t):
-    def coef(b, a, c):
-        r2 = np.einsum("ij,ij->i", b.dx, b.dx)
-        q = b.dx[:, a] * b.dx[:, c] / np.where(r2 > 0, r2, 1.0)
-        return -2.0 * (dim + 2) * b.f * q
-    return _stack([[_entry(blocks, lambda b, a=a, c=c: coef(b, a, c), -1.0) for c in range(dim)]
-                   for a in range(dim)], len(blocks))
+    r2 = [np.einsum("ij,ij->i", b.dx, b.dx) for b in blocks]
+    fr = {id(b): -2.0 * (dim + 2) * b.f / np.where(q > 0, q, 1.0) for b, q in zip(blocks, r2)}
+    return Assembled([[_entry(blocks, lambda b, a=a, c=c: fr[id(b)] * b.dx[:, a] * b.dx[:, c], -1.0)
+                       for c in range(dim)] for a in range(dim)], blocks)
 
 
 @dataclass(frozen=True)
@@ -182,6 +240,13 @@ class OperatorForm:
     build: Callable
     exact: Callable                # exact(field, x) -> (n, n_out)
     note: str = ""
+    magnitude: Callable | None = None   # size of the quantity, for relative errors (default |exact|)
+
+    def scale(self, field, x: np.ndarray, exact: np.ndarray) -> float:
+        """The size that relative errors divide by: max over the particles of ``magnitude``
+        (for a divergence, |grad v|, since the exact value is often 0), else of |exact|."""
+        size = self.magnitude(field, x) if self.magnitude else np.linalg.norm(exact, axis=1)
+        return float(np.max(size)) if len(size) and np.max(size) > 0 else 1.0
 
 
 OPERATORS: dict[tuple[str, str], OperatorForm] = {}
@@ -209,6 +274,10 @@ def _exact_gradient(field, x):
     return field.gradient(x)[:, 0, :]
 
 
+def _gradient_size(field, x):
+    return np.linalg.norm(field.gradient(x), axis=(1, 2))
+
+
 def _exact_divergence(field, x):
     return field.divergence(x)[:, None]
 
@@ -216,7 +285,7 @@ def _exact_divergence(field, x):
 for _form in ("standard", "difference", "symmetric", "corrected"):
     register_operator(OperatorForm("gradient", _form, "scalar", _gradient(_form), _exact_gradient))
     register_operator(OperatorForm("divergence", _form, "vector", _divergence(_form),
-                                   _exact_divergence))
+                                   _exact_divergence, magnitude=_gradient_size))
 register_operator(OperatorForm("interpolation", "plain", "scalar", _interpolation,
                                lambda field, x: field.value(x)))
 register_operator(OperatorForm("laplacian", "morris", "scalar", _morris,

@@ -92,27 +92,41 @@ def _fields(scene: Scene) -> dict[str, AnalyticField]:
     return out
 
 
-def closure(treatment: boundary.Treatment, s: Setup, field, neumann: bool):
-    """The source blocks of a treatment and the affine maps u_b = P_b u + a_b onto them."""
-    ncomp = field.n_components
-    n = len(s.x)
+def source_blocks(treatment: boundary.Treatment, s: Setup) -> list[operators.Block]:
+    """The blocks a treatment sums over: the fluid, the periodic images, and its ghosts if any;
+    every row divided by gamma_i for Shepard. Treatments that differ only in their extension
+    rule share these blocks (and so the assembled operators)."""
     blocks = [s.fluid]
-    maps = [(sp.identity(ncomp * n, format="csr"), np.zeros(ncomp * n))]
     if s.images is not None:
-        keep = ~s.images.wall_mask() if not treatment.ghosts else np.ones(s.images.n, bool)
-        blocks.append(s.image_block.scaled(source_mask=keep.astype(float)))
-        data = boundary.BoundaryData(s.box, field, neumann)
-        maps.append(boundary.extension(treatment, s.images, n, data, ncomp))
+        keep = np.ones(s.images.n) if treatment.ghosts else (~s.images.wall_mask()).astype(float)
+        blocks.append(s.image_block.scaled(source_mask=keep))
     if treatment.shepard:
-        gamma = sum(np.asarray(b.matrix(b.w).sum(axis=1)).ravel() for b in blocks)
+        gamma = sum(b.rowsum(b.w) for b in blocks)
         blocks = [b.scaled(row_factor=1.0 / gamma) for b in blocks]
-    return blocks, maps
+    return blocks
+
+
+def value_maps(treatment: boundary.Treatment, s: Setup, field, neumann: bool):
+    """The affine maps u_b = P_b u + a_b from the fluid values onto each block's sources."""
+    n, ncomp = len(s.x), field.n_components
+    maps = [(sp.identity(n, format="csr"), np.zeros((n, ncomp)))]
+    if s.images is not None:
+        maps.append(boundary.extension(treatment, s.images, n, s.box, field, neumann))
+    return maps
+
+
+def evaluate(op: operators.Assembled, maps, u: np.ndarray) -> np.ndarray:
+    """The operator's values (n, n_out) for fluid values u (n, ncomp): sources u_b = P_b u + a_b."""
+    return op.apply([P @ u + a for P, a in maps], u)
 
 
 def affine(op: operators.Assembled, maps) -> tuple[sp.csr_matrix, np.ndarray]:
-    """M = sum_b R_b P_b + S and c = sum_b R_b a_b: the operator on the fluid unknowns."""
-    M = op.S + sum(R @ P for R, (P, _) in zip(op.R, maps))
-    c = sum(R @ a for R, (_, a) in zip(op.R, maps))
+    """M = sum_b R_b P_b + S and c = sum_b R_b a_b: the operator on the fluid unknowns,
+    component-major; the same coefficients as ``evaluate``, as a matrix (for stability)."""
+    R, S = op.matrices()
+    ncomp = op.n_in
+    M = S + sum(Rb @ sp.kron(sp.identity(ncomp), P) for Rb, (P, _) in zip(R, maps))
+    c = sum(Rb @ a.T.ravel() for Rb, (_, a) in zip(R, maps))
     return M.tocsr(), c
 
 
@@ -132,23 +146,29 @@ def run_task(task: dict) -> list[dict]:
     neumann = scene.field["boundary"] == "neumann"
     n = len(s.x)
     regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
-    rows = []
+    rows, blocks, ops = [], {}, {}
     for tname in scene.treatments:
         treatment = boundary.get_treatment(tname)
-        closed = {}
+        closing = (treatment.ghosts, treatment.shepard)
+        maps = {}
         for opname, variant in scene.operators:
             t0 = time.perf_counter()
             form = operators.get_operator(opname, variant)
             field = fields[form.acts_on]
-            if form.acts_on not in closed:
-                closed[form.acts_on] = closure(treatment, s, field, neumann)
-            blocks, maps = closed[form.acts_on]
-            M, c = affine(operators.assemble(form, blocks, s.x), maps)
-            u = field.value(s.x).T.ravel()
-            got = (M @ u + c).reshape(-1, n).T
+            if closing not in blocks:
+                blocks[closing] = source_blocks(treatment, s)
+            if (closing, form) not in ops:       # assembled once, timed once, charged to each
+                ops[(closing, form)] = (operators.assemble(form, blocks[closing], s.x),
+                                        time.perf_counter() - t0)
+            op, t_assemble = ops[(closing, form)]
+            t1 = time.perf_counter()
+            if form.acts_on not in maps:
+                maps[form.acts_on] = value_maps(treatment, s, field, neumann)
+            got = evaluate(op, maps[form.acts_on], field.value(s.x))
+            seconds = s.seconds + t_assemble + time.perf_counter() - t1
             exact = form.exact(field, s.x).reshape(n, -1)
             err = np.linalg.norm(got - exact, axis=1)
-            scale = float(np.max(np.linalg.norm(exact, axis=1))) or 1.0
+            scale = form.scale(field, s.x, exact)
             row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
                    "operator": opname, "variant": variant, "treatment": tname,
                    "level": "discrete", "path": scene.path, "h": level.h,
@@ -158,11 +178,18 @@ def run_task(task: dict) -> list[dict]:
                 linf, l2 = _norms(err, s.volume, mask)
                 row[f"err_linf_{region}"], row[f"err_l2_{region}"] = linf, l2
                 row[f"rel_linf_{region}"], row[f"rel_l2_{region}"] = linf / scale, l2 / scale
-            row.update({"ref_err": 0.0, "time_s": s.seconds + time.perf_counter() - t0,
-                        "status": "ok", "version": __version__})
+            row.update({"ref_err": 0.0, "time_s": seconds, "status": "ok",
+                        "version": __version__})
             row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
             rows.append(row)
     return rows
+
+
+def _one_thread() -> None:
+    """Process-pool workers run numba on one thread each: the pool is the parallelism."""
+    import numba
+
+    numba.set_num_threads(1)
 
 
 def run(scene: Scene | list[Scene], executor: str | Executor = "serial") -> Study:
@@ -172,8 +199,8 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial") -> Stud
     if executor == "serial":
         chunks = [run_task(t) for t in todo]
     elif executor == "processes":
-        with ProcessPoolExecutor() as pool:
-            chunks = list(pool.map(run_task, todo))
+        with ProcessPoolExecutor(initializer=_one_thread) as pool:
+            chunks = list(pool.map(run_task, todo, chunksize=1))
     else:
         chunks = list(executor.map(run_task, todo))
     results = pd.DataFrame([r for chunk in chunks for r in chunk])

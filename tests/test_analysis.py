@@ -145,6 +145,19 @@ def test_saturated():
     assert fit.floor == err[-1]
 
 
+def test_flat_floor_is_saturated_only_when_small():
+    # an error that falls, then stays at 3.7x the field (a divergence of a solenoidal field
+    # against truncation) is inconsistent, not saturated: the floor is not small
+    h = 0.1 / 2.0 ** np.arange(4)
+    big = np.array([9.0, 3.8, 3.7, 3.66])
+    assert verdict_of(h, big).verdict == "inconsistent"
+    # flat from the first level at 2 % of the field: it never converged, so inconsistent
+    assert verdict_of(h, np.full(4, 0.02)).verdict == "inconsistent"
+    # flat from the first level far below the field (1e-4): a floor, reported as such
+    fit = verdict_of(h, np.full(4, 1e-4))
+    assert fit.verdict == "saturated" and fit.floor == pytest.approx(1e-4)
+
+
 def test_not_asymptotic():
     err = np.array([1.0, 2.0**-0.5, 2.0**-3.0])  # pairwise 0.5, 2.5; fit 1.5
     fit = verdict_of([1.0, 0.5, 0.25], err)

@@ -17,13 +17,15 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from ..geometry import Box
+from ..geometry import Box, Face
 from .images import Images
 
 __all__ = ["Treatment", "TREATMENTS", "register_treatment", "get_treatment", "extension"]
 
-# rule(face, pre_positions, a, b, data) -> (a, b): the affine value map after reflecting across
-# ``face``; a (m, ncomp), b (m,). ``data`` gives boundary values: data.value(foot), data.dn(foot).
+
+# rule(face, pre, a, b, g, dn) -> (a, b): the affine value map a + b u_source after reflecting
+# the points ``pre`` across ``face``, given the boundary value g (m, ncomp) at their feet and the
+# outward normal derivative dn there (None unless boundary = "neumann").
 Rule = Callable
 
 
@@ -65,43 +67,59 @@ def get_treatment(name: str) -> Treatment:
             f"unknown treatment '{name}' (valid: {', '.join(sorted(TREATMENTS))})") from None
 
 
-@dataclass(frozen=True)
-class BoundaryData:
-    """Boundary values of the field: ``value(x)`` (m, ncomp) and outward ``dn(x, n)``."""
-
-    box: Box
-    field: object
-    neumann: bool
-
-    def value(self, foot: np.ndarray) -> np.ndarray:
-        return self.field.value(self._clip(foot))
-
-    def dn(self, foot: np.ndarray, normal: np.ndarray) -> np.ndarray:
-        return self.field.normal_derivative(self._clip(foot), normal)
-
-    def _clip(self, x):
-        """Boundary data exists on the boundary only: corner ghosts take it at the nearest point."""
-        return np.clip(x, self.box.lo, self.box.hi)
+def _move(face: Face, x: np.ndarray, length: float, inverse: bool = False) -> np.ndarray:
+    """Reflect across a wall, or translate across a periodic face (backwards if ``inverse``)."""
+    if not face.periodic:
+        return face.reflect(x)
+    y = x.copy()
+    y[:, face.axis] -= (-1.0 if inverse else 1.0) * face.side * length
+    return y
 
 
-def extension(t: Treatment, images: Images, n_fluid: int, data: BoundaryData, ncomp: int):
-    """The map from fluid values to image values, u_img = P u + a (component-major for vectors).
+def _chain(t: Treatment, faces: tuple[Face, ...], pre: list[np.ndarray], box: Box, field,
+           neumann: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(a, b) with  u_image = a + b u(pre[0]): the extended field after ``faces``.
 
-    Periodic images copy their source (P = 1, a = 0); ghosts follow ``t.rule`` face by face.
-    Returns (P, a) with P of shape (ncomp m, ncomp n_fluid) and a of shape (ncomp m,).
+    ``pre[k]`` is the position before face k. The boundary value g a rule needs at the foot of
+    ``pre[k]`` on face k is the *extended* field there: the foot is mapped back through the earlier
+    faces onto the boundary and the earlier rules are applied to it (so a corner ghost of the
+    antisymmetric rule is the doubly odd extension, 4 u(0,0) - 2 u(x,0) - 2 u(0,y) + u(x,y)).
+    """
+    a = np.zeros((len(pre[0]), field.n_components))
+    b = np.ones(len(pre[0]))
+    for k, (face, x) in enumerate(zip(faces, pre)):
+        if face.periodic:
+            continue
+        back = face.foot(x)
+        for f in reversed(faces[:k]):
+            back = _move(f, back, box.lengths[f.axis], inverse=True)
+        back = np.clip(back, box.lo, box.hi)            # on the boundary, up to round-off
+        route = [back]
+        for f in faces[:k]:
+            route.append(_move(f, route[-1], box.lengths[f.axis]))
+        ga, gb = _chain(t, faces[:k], route, box, field, neumann)
+        g = ga + gb[:, None] * field.value(back)
+        dn = field.normal_derivative(back, face.normal(len(x), x.shape[1])) if neumann else None
+        a, b = t.rule(face, x, a, b, g, dn)
+    return a, b
+
+
+def extension(t: Treatment, images: Images, n_fluid: int, box: Box, field, neumann: bool):
+    """The map from fluid values to image values, u_img = P u + a.
+
+    Periodic images copy their source (P = 1, a = 0); ghosts follow ``t.rule`` face by face
+    (a treatment without a rule leaves its ghosts unused: they are masked out of its sums).
+    Returns (P, a): P (m, n_fluid) sparse, the same for every component, and a (m, ncomp).
     """
     m = images.n
-    a = np.zeros((m, ncomp))
+    a = np.zeros((m, field.n_components))
     b = np.ones(m)
-    for g in images.groups:
-        sl = slice(g.start, g.stop)
-        ga, gb = a[sl], b[sl]
-        for face, pre in zip(g.faces, g.pre):
-            if not face.periodic and t.rule is not None:   # ghosts unused without a rule
-                ga, gb = t.rule(face, pre, ga, gb, data)
-        a[sl], b[sl] = ga, gb
-    P = sp.csr_matrix((b, (np.arange(m), images.source)), shape=(m, n_fluid))
-    return sp.kron(sp.identity(ncomp), P, format="csr"), a.T.ravel()
+    if t.rule is not None:
+        for g in images.groups:
+            if g.has_wall:
+                a[g.start:g.stop], b[g.start:g.stop] = _chain(t, g.faces, list(g.pre), box,
+                                                              field, neumann)
+    return sp.csr_matrix((b, (np.arange(m), images.source)), shape=(m, n_fluid)), a
 
 
 from . import ghosts, truncation  # noqa: E402,F401  (registration at import)

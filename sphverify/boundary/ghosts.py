@@ -9,7 +9,10 @@ distance from the wall, the extended field is, per reflection:
                  u_g = u_i + 2 d du/dn     (boundary = "neumann": the Neumann-corrected mirror)
   antisymmetric  u_g = 2 g - u_i
 
-A corner ghost applies the rule once per wall, each time to the value and position it reflects.
+A corner ghost applies the rule once per wall, each time to the value and position it reflects,
+with g the extended field at the foot (see ``boundary._chain``). With neumann data, a corner
+ghost's du/dn is taken at the foot mapped back onto the boundary (exact for flat walls in the
+normal direction, an O(d) approximation of the extended field's derivative otherwise).
 """
 
 from __future__ import annotations
@@ -17,20 +20,18 @@ from __future__ import annotations
 from . import Treatment, register_treatment
 
 
-def _constant(face, pre, a, b, data):
-    return data.value(face.foot(pre)), b * 0.0
+def _constant(face, pre, a, b, g, dn):
+    return g, b * 0.0
 
 
-def _symmetric(face, pre, a, b, data):
-    if not data.neumann:
+def _symmetric(face, pre, a, b, g, dn):
+    if dn is None:
         return a, b
-    normal = face.normal(len(pre), pre.shape[1])
-    d = face.distance(pre)[:, None]
-    return a + 2.0 * d * data.dn(face.foot(pre), normal), b
+    return a + 2.0 * face.distance(pre)[:, None] * dn, b
 
 
-def _antisymmetric(face, pre, a, b, data):
-    return 2.0 * data.value(face.foot(pre)) - a, -b
+def _antisymmetric(face, pre, a, b, g, dn):
+    return 2.0 * g - a, -b
 
 
 for _name, _rule, _text in (

@@ -1,0 +1,102 @@
+"""Neighbour search: the numba cell list against scipy's cKDTree (the check neighbors.py names)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from sphverify.neighbors import Pairs, pairs
+
+
+def _reference(x: np.ndarray, y: np.ndarray, radius: float) -> list[list[int]]:
+    """Sorted cKDTree.query_ball_point lists (it uses <= radius; ties have measure zero here)."""
+    if len(y) == 0:
+        return [[] for _ in range(len(x))]
+    return [sorted(row) for row in cKDTree(y).query_ball_point(x, radius)]
+
+
+def _rows(p: Pairs) -> list[list[int]]:
+    return [p.indices[p.indptr[i]:p.indptr[i + 1]].tolist() for i in range(len(p.indptr) - 1)]
+
+
+def _check(x: np.ndarray, y: np.ndarray, radius: float) -> Pairs:
+    p = pairs(x, y, radius)
+    assert p.indptr.shape == (len(x) + 1,)
+    assert p.indptr[0] == 0 and np.all(np.diff(p.indptr) >= 0)
+    assert p.n_sources == len(y)
+    assert p.n_pairs == p.indptr[-1] == len(p.indices)
+    rows = _rows(p)
+    for row in rows:                                       # sorted and unique within each row
+        assert all(a < b for a, b in zip(row[:-1], row[1:], strict=True))
+    assert rows == _reference(x, y, radius)
+    np.testing.assert_array_equal(p.rows, np.repeat(np.arange(len(x)), np.diff(p.indptr)))
+    return p
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_random_self_pairs_match_ckdtree(dim, seed):
+    rng = np.random.default_rng([seed, dim])
+    n = {1: 400, 2: 1500, 3: 2500}[dim]
+    x = rng.uniform(-0.3, 1.7, size=(n, dim))
+    radius = {1: 0.03, 2: 0.09, 3: 0.22}[dim]
+    p = _check(x, x, radius)
+    assert p.n_pairs > 5 * n                               # a real test: many neighbours each
+    for i in range(n):                                     # a point is its own neighbour
+        assert i in p.indices[p.indptr[i]:p.indptr[i + 1]]
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_distinct_query_and_source_sets(dim):
+    """x != y, different sizes, sources reaching beyond the queries' bounding box (and far from
+    the origin, where the cell index is computed from large coordinates)."""
+    rng = np.random.default_rng(10 + dim)
+    x = 1000.0 + rng.uniform(0.0, 1.0, size=(700, dim))
+    y = 1000.0 + rng.uniform(-0.5, 1.8, size=(1100, dim))
+    radius = {1: 0.01, 2: 0.07, 3: 0.15}[dim]
+    p = _check(x, y, radius)
+    assert p.n_pairs > len(x)
+    _check(y, x, radius)                                   # and the other way round
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_jittered_lattice(dim):
+    """Cell-centred lattice, spacing 0.05, jitter +-0.25 spacing, radius 2.3 spacings."""
+    rng = np.random.default_rng(7)
+    m = {1: 200, 2: 40, 3: 14}[dim]
+    axes = [(np.arange(m) + 0.5) * 0.05] * dim
+    x = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    x = x + rng.uniform(-0.25, 0.25, size=x.shape) * 0.05
+    _check(x, x, 2.3 * 0.05)
+
+
+def test_radius_larger_than_the_extent_gives_all_pairs():
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(size=(30, 2)), rng.uniform(size=(20, 2))
+    p = _check(x, y, 10.0)
+    assert p.n_pairs == 600
+
+
+def test_radius_is_strict():
+    """Pairs are |x_i - y_j| < radius: a source exactly at the radius is not a neighbour."""
+    p = pairs(np.array([[0.0]]), np.array([[0.0], [0.5], [1.0], [-1.0]]), 1.0)
+    assert _rows(p) == [[0, 1]]
+    p2 = pairs(np.array([[0.0, 0.0]]), np.array([[0.0, 1.0], [0.0, 0.999], [1.0, 0.0]]), 1.0)
+    assert _rows(p2) == [[1]]
+
+
+def test_coincident_points_are_neighbours():
+    x = np.array([[0.2, 0.2], [0.2, 0.2], [0.9, 0.9]])
+    p = _check(x, x, 0.1)
+    assert _rows(p) == [[0, 1], [0, 1], [2]]
+
+
+@pytest.mark.parametrize("nx,ny", [(0, 5), (5, 0), (0, 0)])
+def test_empty_sets(nx, ny):
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(size=(nx, 2)), rng.uniform(size=(ny, 2))
+    p = pairs(x, y, 0.5)
+    np.testing.assert_array_equal(p.indptr, np.zeros(nx + 1, np.int64))
+    assert p.n_pairs == 0 and p.n_sources == ny
+    assert p.rows.shape == (0,)
