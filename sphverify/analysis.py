@@ -161,11 +161,12 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFi
     ``exact`` (every ``rel <= roundoff``); ``reference-limited`` (finest ``err <= ref_ratio *``
     finest ``ref_err``, or that ``ref_err`` unknown/non-finite); else by the fitted order ``p``
     over the finest ``window`` levels: ``divergent`` (``p <= divergent_order``); flat
-    (``|p| < zero_order``): ``saturated`` if the error first fell by the factor ``drop`` (coarsest over
-    smallest) and then flattened (the fixed-ratio discretisation floor of Quinlan et al. 2006, IJNME 66, 2064), or
-    sits below ``floor_rel`` of the field from the start; ``floor`` = finest error, order nan;
-    otherwise ``inconsistent`` (the error stays O(1) relative to the field); mildly growing (``p <= -zero_order``): ``divergent`` if the last pairwise
-    order is ``< -zero_order``, else ``not-asymptotic``; positive (``p >= zero_order``):
+    (``|p| < zero_order``): ``saturated`` if the error first fell by the factor ``drop``
+    (coarsest over smallest) and then flattened (the fixed-ratio discretisation floor of
+    Quinlan et al. 2006, IJNME 66, 2064), or sits below ``floor_rel`` of the field from the
+    start; ``floor`` = finest error, order nan; otherwise ``inconsistent`` (the error stays O(1)
+    relative to the field); mildly growing (``p <= -zero_order``): ``divergent`` if the last
+    pairwise order is ``< -zero_order``, else ``not-asymptotic``; positive (``p >= zero_order``):
     ``not-asymptotic`` if the pairwise orders inside the window spread by more than
     ``spread``, else ``consistent``. A non-finite fit is ``not-asymptotic``.
 

@@ -8,10 +8,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tomllib
 from pathlib import Path
 
-from . import boundary, gate, kernels, operators, report
+import tomllib
+
+from . import boundary, kernels, operators, report
+from .gate import GateError, check, load_expected, predicted
 from .scene import SceneError, load_scene
 from .study import run
 
@@ -48,7 +50,7 @@ def _run(scene_names: list[str], out: str, executor: str, figures: bool, expecte
     scenes = [load_scene(_scene_path(s)) for s in scene_names]
     study = run(scenes, executor=executor)
     if expected is not None and expected.exists():
-        study.orders = gate.predicted(study.orders, expected)
+        study.orders = predicted(study.orders, expected)
     report.write_report(study, out, figures=figures)
     for (scene, kernel, path), table in report.headline(study.orders).items():
         print(f"\n{scene} — {kernel}, {path}\n{table.to_markdown()}")
@@ -64,14 +66,14 @@ def _gate(results: str, expected: str, strict: bool) -> int:
     import pandas as pd
 
     orders = pd.read_csv(path)
-    shortfalls = gate.gate(orders, expected)
+    shortfalls = check(orders, expected)
     if strict:
         shortfalls += [f"{r.scene} {r.operator}/{r.variant} {r.treatment} {r.region} {r.norm}: "
                        f"{r.verdict}" for r in orders.itertuples()
                        if r.verdict in ("not-asymptotic", "reference-limited", "no-data")]
     for s in shortfalls:
         print(f"FAIL {s}")
-    n = len(gate.load_expected(expected))
+    n = len(load_expected(expected))
     print(f"gate: {n} expectations, {len(shortfalls)} shortfalls")
     return 1 if shortfalls else 0
 
@@ -142,6 +144,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "list":
             return _list()
         return _bench(args.json, args.sizes, args.out)
-    except (UsageError, SceneError, gate.GateError) as e:
+    except (UsageError, SceneError, GateError) as e:
         print(f"sphverify: error: {e}", file=sys.stderr)
         return 2

@@ -36,7 +36,7 @@ import numpy as np
 import pyamg
 import skfem
 import sympy
-from scipy.sparse import bmat, csr_matrix
+from scipy.sparse import bmat
 from scipy.sparse.linalg import splu, spsolve
 from skfem import (
     Basis,
@@ -503,17 +503,18 @@ def _load(basis, fn: Callable):
 
 
 def _solve_spd(A, b, D, x) -> np.ndarray:
-    """Solve with Dirichlet dofs D eliminated: SuperLU up to DIRECT_MAX unknowns, else pyamg
-    smoothed aggregation + CG to relative residual AMG_TOL (notes §4)."""
+    """Solve with the Dirichlet dofs D eliminated: SuperLU up to DIRECT_MAX unknowns, else pyamg
+    smoothed aggregation + CG to relative residual AMG_TOL (notes §4). Strength threshold 0.1:
+    with pyamg's default 0 the P3/P4 aggregates grow so large that CG stalls (measured: P4,
+    h = 1/64, 500 iterations to 1e-7; with 0.1: 39 to 5e-12). If CG still misses the
+    tolerance, SuperLU is used."""
     AII, bI, x, I = condense(A, b, x=x, D=D)
-    if len(I) <= DIRECT_MAX:
-        x[I] = spsolve(AII.tocsc(), bI)
-        return x
-    ml = pyamg.smoothed_aggregation_solver(AII.tocsr())
-    x[I] = ml.solve(bI, tol=AMG_TOL, accel="cg", maxiter=2000)
-    rel = np.linalg.norm(bI - AII @ x[I]) / max(np.linalg.norm(bI), 1e-300)
-    if rel > 1e3 * AMG_TOL:
-        raise FEMError(f"pyamg CG did not converge (relative residual {rel:.1e})")
+    if len(I) > DIRECT_MAX:
+        ml = pyamg.smoothed_aggregation_solver(AII.tocsr(), strength=("symmetric", {"theta": 0.1}))
+        x[I] = ml.solve(bI, tol=AMG_TOL, accel="cg", maxiter=500)
+        if np.linalg.norm(bI - AII @ x[I]) <= 10 * AMG_TOL * np.linalg.norm(bI):
+            return x
+    x[I] = splu(AII.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(bI)
     return x
 
 

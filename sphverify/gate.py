@@ -2,7 +2,9 @@
 
 Each ``[[expect]]`` entry names a case by its keys (shell-style wildcards allowed; omitted keys
 match anything, ``level`` defaults to "discrete") and states the expected ``verdict`` and, for a
-measurable order, ``order`` with a two-sided ``tol``; ``source`` gives the derivation or citation.
+measurable order, ``order`` with a two-sided ``tol`` — or ``min_order``, a one-sided bound for a
+case known to be pre-asymptotic (superconvergence is not a bug); ``source`` gives the derivation
+or citation.
 Every entry must match at least one row of the orders table: a missing result is a failure, never
 a pass.
 """
@@ -11,13 +13,13 @@ from __future__ import annotations
 
 import fnmatch
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
+import tomllib
 
-__all__ = ["Expectation", "GateError", "load_expected", "gate", "predicted"]
+__all__ = ["Expectation", "GateError", "load_expected", "check", "gate", "predicted"]
 
 KEYS = ("scene", "kernel", "operator", "variant", "treatment", "level", "path", "region", "norm")
 VERDICTS = ("exact", "consistent", "inconsistent", "divergent", "saturated", "not-asymptotic",
@@ -35,6 +37,7 @@ class Expectation:
     order: float | None
     tol: float
     source: str
+    min_order: float | None = None
 
     def selects(self, orders: pd.DataFrame) -> pd.Series:
         mask = pd.Series(True, index=orders.index)
@@ -58,20 +61,24 @@ def load_expected(path: str | Path) -> list[Expectation]:
     out = []
     for i, entry in enumerate(data.get("expect", [])):
         where = f"{path}: expect[{i}]"
-        unknown = set(entry) - set(KEYS) - {"verdict", "order", "tol", "source"}
+        unknown = set(entry) - set(KEYS) - {"verdict", "order", "tol", "min_order", "source"}
         if unknown:
             raise GateError(f"{where}: unknown key '{sorted(unknown)[0]}'")
         if entry.get("verdict") not in VERDICTS:
             raise GateError(f"{where}: verdict must be one of {', '.join(VERDICTS)}")
         if not entry.get("source"):
             raise GateError(f"{where}: every expectation needs a source (derivation or citation)")
-        order = entry.get("order")
-        if order is not None and not isinstance(order, (int, float)):
-            raise GateError(f"{where}: order must be a number")
+        order, low = entry.get("order"), entry.get("min_order")
+        for name, v in (("order", order), ("min_order", low)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise GateError(f"{where}: {name} must be a number")
+        if order is not None and low is not None:
+            raise GateError(f"{where}: give order (with tol) or min_order, not both")
         match = {k: str(entry[k]) for k in KEYS if k in entry}
         match.setdefault("level", "discrete")
         out.append(Expectation(match, entry["verdict"], None if order is None else float(order),
-                               float(entry.get("tol", 0.15)), entry["source"]))
+                               float(entry.get("tol", 0.15)), entry["source"],
+                               None if low is None else float(low)))
     if set(data) - {"expect"}:
         raise GateError(f"{path}: unknown top-level key '{sorted(set(data) - {'expect'})[0]}'")
     if not out:
@@ -79,7 +86,7 @@ def load_expected(path: str | Path) -> list[Expectation]:
     return out
 
 
-def gate(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> list[str]:
+def check(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> list[str]:
     """Shortfalls of ``orders`` against the expectations: an empty list means the gate holds."""
     exps = load_expected(expected) if not isinstance(expected, list) else expected
     short = []
@@ -95,7 +102,13 @@ def gate(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> list
             elif e.order is not None and not abs(r.order - e.order) <= e.tol:
                 short.append(f"{case}: order {r.order:+.2f}, expected {e.order:+.2f} ± {e.tol:g} "
                              f"({e.source})")
+            elif e.min_order is not None and not r.order >= e.min_order:
+                short.append(f"{case}: order {r.order:+.2f}, expected at least {e.min_order:+.2f} "
+                             f"({e.source})")
     return short
+
+
+gate = check   # the public name: sphverify.gate(orders, expected)
 
 
 def predicted(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> pd.DataFrame:
@@ -103,9 +116,9 @@ def predicted(orders: pd.DataFrame, expected: str | Path | list[Expectation]) ->
     exps = load_expected(expected) if not isinstance(expected, list) else expected
     out = orders.copy()
     for e in exps:
-        if e.order is not None:
-            out.loc[e.selects(out), "predicted"] = e.order
-        elif e.verdict in ("inconsistent",):
-            out.loc[e.selects(out), "predicted"] = 0.0
+        value = {"inconsistent": 0.0}.get(e.verdict, e.order if e.order is not None
+                                          else e.min_order)
+        if value is not None:
+            out.loc[e.selects(out), "predicted"] = value
     out["predicted"] = out["predicted"].astype(float).where(out["predicted"].notna(), math.nan)
     return out

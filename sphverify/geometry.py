@@ -1,7 +1,7 @@
-"""Domains: inside test, distance to the walls, and the flat faces that walls and periodic images use.
+"""Domains: inside test, distance to the walls, and the flat faces that walls and images use.
 
 Issue scope: axis-aligned boxes in 1-3 D (``interval``, ``rectangle``, ``box``), each axis either
-walled or periodic. A face is the plane ``x[axis] = position``; its outward normal is ``side * e_axis``.
+walled or periodic. A face is the plane ``x[axis] = position``, outward normal ``side * e_axis``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ __all__ = ["Face", "Box"]
 
 @dataclass(frozen=True)
 class Face:
-    """A flat face of a box: plane x[axis] = position, outward normal side * e_axis (side = -1 | +1)."""
+    """A flat face of a box: plane x[axis] = position, outward normal side * e_axis (side = +-1)."""
 
     axis: int
     side: int

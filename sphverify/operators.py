@@ -153,7 +153,8 @@ class Assembled:
         return len(self.entries[0])
 
     def apply(self, sources: list[np.ndarray], own: np.ndarray) -> np.ndarray:
-        """Values (n, n_out) from source values per block (n_src_b, n_in) and own values (n, n_in)."""
+        """Values (n, n_out) from the source values of each block (n_src_b, n_in) and the
+        targets' own values (n, n_in)."""
         out = np.zeros((len(own), self.n_out))
         for a, row in enumerate(self.entries):
             for c, e in enumerate(row):
@@ -240,7 +241,7 @@ class OperatorForm:
     build: Callable
     exact: Callable                # exact(field, x) -> (n, n_out)
     note: str = ""
-    magnitude: Callable | None = None   # size of the quantity, for relative errors (default |exact|)
+    magnitude: Callable | None = None   # size for relative errors (default: |exact|)
 
     def scale(self, field, x: np.ndarray, exact: np.ndarray) -> float:
         """The size that relative errors divide by: max over the particles of ``magnitude``
@@ -292,5 +293,5 @@ register_operator(OperatorForm("laplacian", "morris", "scalar", _morris,
                                lambda field, x: field.laplacian(x)))
 register_operator(OperatorForm("laplacian", "cleary", "vector", _cleary,
                                lambda field, x: field.laplacian(x),
-                               "vector; equals lap u only for divergence-free fields "
+                               "equals lap u only for divergence-free fields "
                                "(its limit is lap u + 2 grad div u)"))

@@ -71,7 +71,8 @@ def _convergence(results: pd.DataFrame) -> str:
                 v = getattr(r, c)
                 p = "-"
                 if prev is not None and v > 0 and getattr(prev, c) > 0:
-                    p = f"{math.log(getattr(prev, c) / v) / math.log(prev.abscissa / r.abscissa):.2f}"
+                    ratio = math.log(getattr(prev, c) / v) / math.log(prev.abscissa / r.abscissa)
+                    p = f"{ratio:.2f}"
                 cells += ["—" if np.isnan(v) else f"{v:.3e}", p]
             cells.append(f"{r.time_s:.3f}")
             out.append("| " + " | ".join(cells) + " |")
@@ -131,7 +132,8 @@ def _figures(results: pd.DataFrame, orders: pd.DataFrame, folder: Path) -> list[
         ax.grid(True, which="both", lw=0.3)
         ax.set_title(f"{key[0]}: {key[2]}/{key[3]}, {key[1]}, {key[4]}", fontsize=9)
         ax.legend(fontsize=6, ncol=2)
-        name = "figures/" + "_".join(str(k) for k in key).replace("/", "-").replace("=", "") + ".png"
+        stem = "_".join(str(k) for k in key).replace("/", "-").replace("=", "")
+        name = f"figures/{stem}.png"
         fig.tight_layout()
         fig.savefig(folder / name, dpi=80)
         plt.close(fig)

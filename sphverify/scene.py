@@ -8,7 +8,8 @@ choices — the command line turns it into exit code 2. The schema (DESIGN.md, i
     [field]           kind = "analytic", u = "expr" and/or v = ["expr", ...], boundary
     [discretization]  kernels, h, and one path: h_over_eps | eps_exponent (+ eps_coefficient) |
                       eps (a list, with a single h); lattice, jitter, seed
-    [study]           operators ("gradient" = every variant, "gradient/difference" = one), treatments
+    [study]           operators ("gradient": every variant, "gradient/difference": one),
+                      treatments
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from .kernels import KERNELS
 __all__ = ["Scene", "Level", "SceneError", "load_scene", "scene_from_dict"]
 
 MAX_PARTICLES = 4_000_000
+MAX_PAIRS = 150_000_000     # ~10 GB of pair arrays: what a 24 GB machine holds with room
 DOMAIN_KINDS = ("interval", "rectangle", "box")
 FIELD_KINDS = ("analytic",)
 BOUNDARY_KINDS = ("dirichlet", "neumann")
@@ -247,10 +249,15 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         _fail("discretization.jitter", "a fraction of eps in [0, 0.5), with lattice = 'jittered'")
     seed = _get(disc, "seed", int, "discretization", 0)
     volume = math.prod(h - lo for lo, h in zip(domain["lo"], domain["hi"]))
-    worst = volume / min(lv.eps for lv in levels) ** dim
-    if worst > MAX_PARTICLES:
-        _fail("discretization", f"the finest level needs ~{worst:.2g} particles "
-                                f"(more than {MAX_PARTICLES:.0e}); coarsen h or eps")
+    ball = {1: 2.0, 2: math.pi, 3: 4.0 * math.pi / 3.0}[dim]
+    support = max(KERNELS[k].radius_scale for k in kernels)
+    for i, lv in enumerate(levels):
+        n = volume / lv.eps**dim
+        pairs = n * ball * (support * lv.h / lv.eps) ** dim
+        if n > MAX_PARTICLES or pairs > MAX_PAIRS:
+            _fail(f"discretization (level {i})",
+                  f"h = {lv.h:g}, eps = {lv.eps:g} needs ~{n:.2g} particles and ~{pairs:.2g} "
+                  f"neighbour pairs (limits {MAX_PARTICLES:.0e}, {MAX_PAIRS:.0e}); coarsen it")
     study = data["study"]
     _check_keys(study, {"operators", "treatments"}, "study")
     ops = _operators(_get(study, "operators", list, "study"), "u" in fld, "v" in fld)

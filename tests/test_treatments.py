@@ -153,33 +153,45 @@ def test_periodic_control_has_no_band(periodic_two_scale):
 
 
 # --- fixed h/eps: the discretisation floor ----------------------------------------------------
-FIXED_H = [0.1 / 2**k for k in range(6)]     # 0.1 ... 0.003125; eps = h/1.3 = 1/13, 1/26, ...
+# [0, 2] periodic, two wavelengths; eps = h/1.3 = 2/13, 2/26, ... exactly. Starting at h = 0.2
+# lets the error first fall by more than 10x (2.31, 3.12) before it turns flat on the floor.
+FIXED_H = [0.2 / 2**k for k in range(7)]     # 0.2 ... 0.003125
 
 
 @pytest.fixture(scope="module")
 def periodic_fixed_ratio(make_scene_dict):
-    d = make_scene_dict(domain={"periodic": True}, field={"u": "sin(2*pi*x)"},
+    d = make_scene_dict(domain={"bounds": [0.0, 2.0], "periodic": True},
+                        field={"u": "sin(2*pi*x)"},
                         discretization={"kernels": ["cubic"], "h": FIXED_H, "h_over_eps": 1.3},
                         study={"operators": ["interpolation", "gradient", "laplacian/morris"],
                                "treatments": ["none"]})
-    return sv.run(sv.scene_from_dict(d))
+    scene = sv.scene_from_dict(d)
+    assert [round(2.0 / lv.eps, 9) for lv in scene.levels] == [13 * 2**k for k in range(7)]
+    return sv.run(scene)
 
 
-def _lattice_gradient_factor(ratio: float) -> float:
-    """Standard gradient of u = x on the uniform 1-D lattice (cubic, h = 1): the exact 1 becomes
-    -2 sum_k eps^2 k W'(k eps); its excess is the h-independent relative floor."""
+def _lattice_excess(ratio: float) -> float:
+    """Standard gradient of u = x on the uniform 1-D lattice (cubic, h = 1) is
+    -2 sum_k eps^2 k W'(k eps) instead of 1; the Morris Laplacian of x^2/2 is the same sum.
+    Its excess over 1 is the h-independent relative floor at fixed h/eps."""
     eps, k = 1.0 / ratio, np.arange(1, 10)
-    return float(-2 * np.sum(eps**2 * k * get_kernel("cubic").derivative(k * eps, 1.0, 1)))
+    return float(-2 * np.sum(eps**2 * k * get_kernel("cubic").derivative(k * eps, 1.0, 1))) - 1
+
+
+def _finest(study_, operator, variant):
+    res = study_.results
+    rows = res[(res.operator == operator) & (res.variant == variant)]
+    return float(rows.sort_values("h").err_linf_all.iloc[0])
 
 
 @pytest.mark.parametrize("variant", ["standard", "difference", "symmetric"])
 def test_fixed_ratio_gradient_saturates_at_the_lattice_floor(periodic_fixed_ratio, pick,
                                                              variant):
-    """h/eps = 1.3: error falls ~h^2 then stops (verdict saturated); the floor is
-    2 pi (lattice factor - 1), computed independently (rtol 1e-2)."""
+    """h/eps = 1.3: the error falls ~h^2 then stops (verdict saturated); the floor is
+    2 pi x lattice excess, computed independently (rtol 1e-2)."""
     row = pick(periodic_fixed_ratio.orders, "none", "gradient", variant, region="all")
     assert row.verdict == "saturated", (row.verdict, row.pairwise)
-    excess = _lattice_gradient_factor(1.3) - 1.0
+    excess = _lattice_excess(1.3)
     assert 0.02 < excess < 0.025
     np.testing.assert_allclose(row.floor, 2 * np.pi * excess, rtol=1e-2)
 
@@ -197,12 +209,16 @@ def test_fixed_ratio_interpolation_saturates(periodic_fixed_ratio, pick):
     assert 1e-3 < row.floor < 1e-2
 
 
-def test_fixed_ratio_laplacian_is_floored_from_the_start(periodic_fixed_ratio, pick):
-    """Observed: the Morris Laplacian is on its floor (~2 % of lap u) already at h = 0.1, so the
-    error never rises first: no decreasing start -> 'inconsistent', finest rel error > 1e-2."""
+def test_fixed_ratio_laplacian_stops_on_the_lattice_floor(periodic_fixed_ratio, pick):
+    """The Morris Laplacian has the same lattice excess: its finest error is
+    4 pi^2 x excess (rtol 1e-2) and it does not converge. Observed verdict: 'inconsistent'
+    (the error falls only ~9x, h = 0.2 -> 0.1, before the floor; 'saturated' needs 10x)."""
     row = pick(periodic_fixed_ratio.orders, "none", "laplacian", "morris", region="all")
-    assert row.verdict == "inconsistent", (row.verdict, row.pairwise)
-    assert abs(row.order) < 0.3 and row.finest_rel > 1e-2
+    assert row.verdict in ("saturated", "inconsistent"), (row.verdict, row.pairwise)
+    if row.verdict == "inconsistent":
+        assert abs(row.order) < 0.3, row.order
+    np.testing.assert_allclose(_finest(periodic_fixed_ratio, "laplacian", "morris"),
+                               4 * np.pi**2 * _lattice_excess(1.3), rtol=1e-2)
 
 
 # --- 2-D: rectangle walls and corner ghosts -------------------------------------------------
@@ -260,20 +276,17 @@ def test_2d_wall_band_is_first_order(rect_2d):
     assert max(rect_2d["interior"]) < min(rect_2d["wall"])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: corner ghosts of ghost-antisymmetric take g at the foot clipped into the box "
-    "(BoundaryData._clip), so the extended field jumps across the wall lines outside the box; "
-    "the corner gradient error stays O(1) (~1.0) instead of O(h)"))
 def test_2d_corner_band_not_worse_than_walls(rect_2d):
+    """Corner ghosts carry the doubly extended field: the corner squares converge as the walls
+    do (order >= wall order - 0.15). (Before a3ec7c8 they took g at the clipped foot and stayed
+    O(1), ~1.0.)"""
     p_wall, _ = fit_power_law(H_2D, rect_2d["wall"], window=None)
     p_corner, _ = fit_power_law(H_2D, rect_2d["corner"], window=None)
     assert p_corner >= p_wall - 0.15, (p_corner, rect_2d["corner"], p_wall)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: same corner-ghost clipping; the whole band (corners included) of a rectangle is "
-    "'inconsistent' (order ~0) instead of O(h) for ghost-antisymmetric"))
 def test_2d_band_order_via_run(make_scene_dict, pick):
+    """The whole band, corners included, as the study reports it: O(h) (+-0.15), consistent."""
     row = pick(sv.run(_scene_2d(make_scene_dict)).orders, "ghost-antisymmetric", "gradient",
                "standard")
     assert row.verdict == "consistent" and abs(row.order - 1.0) <= 0.15, (row.verdict, row.order)

@@ -2,7 +2,7 @@
 
 For every fluid particle closer than ``radius`` to a face, an image is made by translating across a
 periodic face (x -> x - side L e_axis) or reflecting across a wall; near an edge or corner, by
-composing one such map per axis (the corner ghosts of a rectangle or box: reflect across both walls).
+composing one such map per axis (corner ghosts of a rectangle or box: reflect across both walls).
 Each image keeps its source particle and the chain of faces that made it, so that an extension rule
 can give its value as an affine function a + b u_source of the source's value.
 """

@@ -1,0 +1,138 @@
+"""The command line: every bad input is one line on stderr and exit code 2; run writes a report."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sphverify.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+GOOD = """
+name = "tiny"
+dim = 1
+[domain]
+kind = "interval"
+bounds = [0.0, 1.0]
+[field]
+kind = "analytic"
+u = "exp(0.9*x) + sin(2*x + 0.3)"
+[discretization]
+kernels = ["wendland-c2"]
+h = [0.08, 0.04, 0.02]
+h_over_eps = 4.0
+[study]
+operators = ["interpolation", "gradient/corrected"]
+treatments = ["truncation", "shepard"]
+"""
+
+
+def _write(tmp_path, text, name="scene.toml") -> str:
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+BAD = [
+    (GOOD.replace('name = "tiny"', 'name = "tiny"\ncolour = "red"'), "colour: unknown key"),
+    (GOOD.replace('bounds = [0.0, 1.0]', 'bounds = [0.0, 1.0]\nshape = 1'), "domain.shape"),
+    (GOOD.replace("dim = 1", 'dim = "one"'), "dim: expected int"),
+    (GOOD.replace('"wendland-c2"]', '"wendland-c9"]'),
+     "unknown kernel 'wendland-c9' (valid: cubic"),
+    (GOOD.replace('"shepard"]', '"mirror"]'), "unknown treatment 'mirror'"),
+    (GOOD.replace('"gradient/corrected"', '"gradient/fancy"'), "unknown variant 'fancy'"),
+    (GOOD.replace('"gradient/corrected"', '"curl"'), "unknown operator 'curl'"),
+    (GOOD.replace("h_over_eps = 4.0", "h_over_eps = 0.5"), "smaller than the particle spacing"),
+    (GOOD.replace('u = "exp(0.9*x) + sin(2*x + 0.3)"', 'u = "__import__(\'os\')"'), "field.u"),
+    (GOOD.replace('"gradient/corrected"', '"divergence"'), "needs a vector field v"),
+    (GOOD.replace('"truncation", "shepard"', '"none"'), "needs a fully periodic domain"),
+    (GOOD.replace('bounds = [0.0, 1.0]', 'bounds = [0.0, 1.0]\nperiodic = true'),
+     "needs a domain with walls"),
+    (GOOD.replace("h_over_eps = 4.0", "h_over_eps = 4.0\neps = [0.1]"), "exactly one refinement"),
+    (GOOD.replace("h = [0.08, 0.04, 0.02]", "h = [0.08, 0.04, 1e-7]"), "particles"),
+    ("name = [", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text, message", BAD)
+def test_bad_scene_is_one_line_and_exit_2(tmp_path, capsys, text, message):
+    out = tmp_path / "out"
+    code = main(["run", _write(tmp_path, text), "--out", str(out), "--executor", "serial"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("sphverify: error:")
+    assert message in err
+    assert not out.exists(), "a bad scene must not leave a report behind"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "no-such-scene"], "unknown scene 'no-such-scene'"),
+    (["run", "missing.toml"], "no such scene file"),
+    (["--bogus"], "unrecognized arguments"),
+    (["gate", "--results", "/nonexistent"], "no orders.csv"),
+    (["bench", "--sizes", "many"], "--sizes"),
+])
+def test_bad_command_line_is_one_line_and_exit_2(capsys, argv, message):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+
+
+def test_gate_with_bad_expectations_exits_2(tmp_path, capsys):
+    results = tmp_path / "r"
+    results.mkdir()
+    (results / "orders.csv").write_text("scene,verdict\n")
+    code = main(["gate", "--results", str(results), "--expected", _write(tmp_path, "x = [")])
+    assert code == 2 and "not valid TOML" in capsys.readouterr().err
+
+
+def test_run_writes_the_report_and_gate_exit_codes(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", _write(tmp_path, GOOD), "--out", str(out), "--executor", "serial"]) == 0
+    for name in ("results.csv", "orders.csv", "report.md"):
+        assert (out / name).exists()
+    assert list((out / "figures").glob("*.png"))
+    results = pd.read_csv(out / "results.csv")
+    for col in ("scene", "dim", "kernel", "operator", "variant", "treatment", "level", "h", "eps",
+                "n_particles", "err_linf_band", "err_l2_band", "err_linf_interior",
+                "err_l2_interior", "err_linf_all", "err_l2_all", "ref_err", "time_s", "status"):
+        assert col in results.columns
+    assert len(results) == 3 * 2 * 2
+    report = (out / "report.md").read_text()
+    assert "## tiny — wendland-c2, path h/eps=4" in report
+    holds = _write(tmp_path, """[[expect]]
+scene = "tiny"
+operator = "interpolation"
+treatment = "truncation"
+region = "band"
+norm = "linf"
+verdict = "inconsistent"
+source = "(1 - gamma) u = O(1)"
+""", "holds.toml")
+    fails = _write(tmp_path, """[[expect]]
+scene = "tiny"
+operator = "interpolation"
+treatment = "truncation"
+region = "band"
+norm = "linf"
+verdict = "consistent"
+order = 2.0
+source = "deliberately wrong"
+""", "fails.toml")
+    capsys.readouterr()
+    assert main(["gate", "--results", str(out), "--expected", holds]) == 0
+    assert main(["gate", "--results", str(out), "--expected", fails]) == 1
+    assert "FAIL scene=tiny" in capsys.readouterr().out
+
+
+def test_module_entry_point_prints_no_traceback(tmp_path):
+    bad = _write(tmp_path, GOOD.replace('"wendland-c2"]', '"nope"]'))
+    proc = subprocess.run([sys.executable, "-m", "sphverify", "run", bad, "--out",
+                           str(tmp_path / "o")], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
