@@ -123,19 +123,22 @@ def _size(n_target: int) -> dict:
         form = operators.get_operator(*op.split("/"))
         u = scalar if form.acts_on == "scalar" else vector
         maps = [(sp.identity(n, format="csr"), np.zeros((n, len(u) // n)))]  # u_b = I u + 0
-        t_asm, (M, _) = _best(
-            lambda form=form, maps=maps: study.affine(
-                operators.assemble(form, [block], x), maps), repeats)
-        t_app, ours = _best(lambda M=M, u=u: M @ u, repeats)
+        field = u.reshape(-1, n).T
+        t_asm, op_ = _best(lambda form=form: operators.assemble(form, [block], x), repeats)
+        t_app, ours = _best(lambda op_=op_, field=field: study.evaluate(op_, maps, field), repeats)
+        ours = ours.T.ravel()
+        t_mat, (M, _) = _best(lambda op_=op_, maps=maps: study.affine(op_, maps), repeats)
         t_basm, B = _best(lambda op=op: _baseline(op, *base, n), repeats)
         t_bapp, ref = _best(lambda B=B, u=u: _apply(B, u), repeats)
-        diff = float(np.max(np.abs(ours - ref)) / np.max(np.abs(ref)))
+        diff = float(max(np.max(np.abs(ours - ref)), np.max(np.abs(M @ u - ref)))
+                     / np.max(np.abs(ref)))
         if not diff < 1e-10:
             raise RuntimeError(f"{op}: ours and the scipy baseline differ by {diff:.1e} (relative)")
         out["operators"][op] = {
             "assemble_s": t_asm, "apply_s": t_app, "assemble_pairs_per_s": npairs / t_asm,
-            "apply_pairs_per_s": npairs / t_app, "baseline_assemble_s": t_basm,
-            "baseline_apply_s": t_bapp, "baseline_pairs_per_s": npairs / (t_basm + t_bapp),
+            "apply_pairs_per_s": npairs / t_app, "matrix_s": t_mat,
+            "baseline_assemble_s": t_basm, "baseline_apply_s": t_bapp,
+            "baseline_pairs_per_s": npairs / (t_basm + t_bapp),
             "ratio": (t_basm + t_bapp) / (t_asm + t_app), "max_rel_diff": diff}
     return out
 
@@ -192,7 +195,10 @@ def markdown(result: dict) -> str:
              f"Settings: {', '.join(f'{k} {v}' for k, v in result['settings'].items())}; "
              f"numba warm-up {result['warmup_s']:.3g} s (not in the timings).", "",
              "Ratios are ours / baseline in pairs per second: > 1 means ours is faster. Compare "
-             "ratios, not seconds, across machines.", "", "## Neighbour search", ""]
+             "ratios, not seconds, across machines. 'Ours' is the path the study takes: assemble "
+             "the per-pair coefficients, then compiled mat-vecs; 'as matrix' is the time to turn "
+             "the same coefficients into the sparse matrix (what the stability analysis uses).",
+             "", "## Neighbour search", ""]
     lines += _table(["N", "pairs", "ours pairs/s", "cKDTree pairs/s", "ratio"],
                     [[s["n"], s["n_pairs"], s["search"]["ours_pairs_per_s"],
                       s["search"]["baseline_pairs_per_s"], s["search"]["ratio"]]
@@ -205,9 +211,9 @@ def markdown(result: dict) -> str:
                   f"pairs/s; baseline {b['baseline_pairs_per_s']:.3g} pairs/s, ratio "
                   f"{b['ratio']:.3g}. Baseline pairs/s and the ratio count assembly + application.",
                   ""]
-        lines += _table(["operator", "assemble pairs/s", "apply pairs/s", "baseline pairs/s",
-                         "ratio", "max rel diff"],
-                        [[op, o["assemble_pairs_per_s"], o["apply_pairs_per_s"],
+        lines += _table(["operator", "assemble pairs/s", "apply pairs/s", "as matrix [s]",
+                         "baseline pairs/s", "ratio", "max rel diff"],
+                        [[op, o["assemble_pairs_per_s"], o["apply_pairs_per_s"], o["matrix_s"],
                           o["baseline_pairs_per_s"], o["ratio"], f"{o['max_rel_diff']:.1e}"]
                          for op, o in s["operators"].items()])
     pe = result["point_evaluation"]

@@ -159,6 +159,26 @@ def _field(t: dict, dim: int) -> dict:
     return out
 
 
+def _check_periodic(domain: dict, fld: dict, dim: int) -> None:
+    """A periodic axis needs a field whose value and gradient repeat across it."""
+    import numpy as np
+
+    lo, hi = np.array(domain["lo"]), np.array(domain["hi"])
+    x = lo + (hi - lo) * np.random.default_rng(0).random((16, dim))
+    for key in ("u", "v"):
+        if key not in fld:
+            continue
+        f = AnalyticField.from_text(fld[key], dim)
+        for k in (k for k in range(dim) if domain["periodic"][k]):
+            a, b = x.copy(), x.copy()
+            a[:, k], b[:, k] = lo[k], hi[k]
+            for q in (f.value, f.gradient):
+                qa, qb = q(a), q(b)
+                if not np.allclose(qa, qb, rtol=1e-9, atol=1e-9 * (1 + np.abs(qa).max())):
+                    _fail(f"field.{key}", f"not periodic across axis {k} of the domain "
+                                          f"[{lo[k]:g}, {hi[k]:g}] (value or gradient differ)")
+
+
 def _levels(t: dict) -> tuple[list[Level], str]:
     h = _floats(_get(t, "h", (list, int, float), "discretization"), "discretization.h")
     paths = [k for k in ("h_over_eps", "eps_exponent", "eps") if k in t]
@@ -229,6 +249,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         _get(data, section, dict, "")
     domain = _domain(data["domain"], dim)
     fld = _field(data["field"], dim)
+    _check_periodic(domain, fld, dim)
     disc = data["discretization"]
     _check_keys(disc, {"kernels", "h", "h_over_eps", "eps_exponent", "eps_coefficient", "eps",
                        "lattice", "jitter", "seed"}, "discretization")

@@ -51,8 +51,8 @@ BAD = [
     (GOOD.replace('u = "exp(0.9*x) + sin(2*x + 0.3)"', 'u = "__import__(\'os\')"'), "field.u"),
     (GOOD.replace('"gradient/corrected"', '"divergence"'), "needs a vector field v"),
     (GOOD.replace('"truncation", "shepard"', '"none"'), "needs a fully periodic domain"),
-    (GOOD.replace('bounds = [0.0, 1.0]', 'bounds = [0.0, 1.0]\nperiodic = true'),
-     "needs a domain with walls"),
+    (GOOD.replace('bounds = [0.0, 1.0]', 'bounds = [0.0, 1.0]\nperiodic = true').replace(
+        'u = "exp(0.9*x) + sin(2*x + 0.3)"', 'u = "sin(2*pi*x)"'), "needs a domain with walls"),
     (GOOD.replace("h_over_eps = 4.0", "h_over_eps = 4.0\neps = [0.1]"), "exactly one refinement"),
     (GOOD.replace("h = [0.08, 0.04, 0.02]", "h = [0.08, 0.04, 1e-7]"), "particles"),
     ("name = [", "not valid TOML"),
@@ -136,3 +136,10 @@ def test_module_entry_point_prints_no_traceback(tmp_path):
                            str(tmp_path / "o")], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_non_periodic_field_on_a_periodic_domain_is_rejected(tmp_path, capsys):
+    text = GOOD.replace('bounds = [0.0, 1.0]', 'bounds = [0.0, 1.0]\nperiodic = true').replace(
+        '"truncation", "shepard"', '"none"')
+    assert main(["run", _write(tmp_path, text), "--out", str(tmp_path / "o")]) == 2
+    assert "not periodic across axis 0" in capsys.readouterr().err

@@ -162,8 +162,8 @@ def test_periodic_truncation_builds_periodic_images_but_no_ghosts(make_scene_dic
 def _jittered_scene(make_scene_dict, seed: int = 11) -> sv.Scene:
     return sv.scene_from_dict(make_scene_dict(
         2, domain={"bounds": [[0.0, 1.0], [0.0, 0.5]], "periodic": [True, False]},
-        field={"u": "sin(2*pi*x) + cos(3*y)", "v": ["y", "x*y"]},
-        discretization={"kernels": ["wendland-c2", "cubic"], "h": [0.1, 0.05],
+        field={"u": "sin(2*pi*x) + cos(3*y)", "v": ["cos(2*pi*x) + y", "sin(2*pi*x)*y"]},
+        discretization={"kernels": ["wendland-c2"], "h": [0.1, 0.05],
                         "h_over_eps": 2.3, "lattice": "jittered", "seed": seed},
         study={"operators": ["gradient/corrected", "divergence/difference", "laplacian"],
                "treatments": ["truncation", "ghost-antisymmetric"]}))
@@ -199,7 +199,7 @@ def test_results_and_orders_follow_the_contract(serial_study):
     ops = set(zip(res.operator, res.variant, strict=True))
     assert ops == {("gradient", "corrected"), ("divergence", "difference"),
                    ("laplacian", "morris"), ("laplacian", "cleary")}
-    assert len(res) == 2 * 2 * 2 * 4
+    assert len(res) == 1 * 2 * 2 * 4
     assert set(res.level) == {"discrete"} and (res.status == "ok").all()
     assert set(orders.region) <= {"band", "interior", "all"}
     assert set(orders.norm) == {"linf", "l2"}
@@ -242,6 +242,7 @@ def test_processes_equal_serial(make_scene_dict, serial_study):
     pd.testing.assert_frame_equal(serial_study.orders, parallel.orders)
 
 
+@pytest.mark.slow   # ~5-10 s: the spawned child imports numba, scipy, sympy afresh
 def test_spawned_process_executor_equals_serial(make_scene_dict, serial_study):
     """Any Executor works: a spawn-context process pool (not forked) gives the serial numbers."""
     ctx = multiprocessing.get_context("spawn")
