@@ -238,7 +238,8 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
             for norm in NORMS:
                 err = ok[f"err_{norm}_{region}"].to_numpy(float)
                 rel = ok[f"rel_{norm}_{region}"].to_numpy(float)
-                fit = classify(ok["abscissa"], err, rel, ok["ref_err"], rules)
+                ref = ok.get(f"ref_err_{region}", ok["ref_err"])
+                fit = classify(ok["abscissa"], err, rel, ref, rules)
                 last = np.flatnonzero(np.isfinite(err))
                 i = last[-1] if last.size else None
                 rows.append((*key, region, norm, fit.order, fit.order_stderr, fit.verdict,

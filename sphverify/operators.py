@@ -242,6 +242,7 @@ class OperatorForm:
     exact: Callable                # exact(field, x) -> (n, n_out)
     note: str = ""
     magnitude: Callable | None = None   # size for relative errors (default: |exact|)
+    quantity: str = "value"             # what a reference must supply: value | gradient | ...
 
     def scale(self, field, x: np.ndarray, exact: np.ndarray) -> float:
         """The size that relative errors divide by: max over the particles of ``magnitude``
@@ -284,14 +285,16 @@ def _exact_divergence(field, x):
 
 
 for _form in ("standard", "difference", "symmetric", "corrected"):
-    register_operator(OperatorForm("gradient", _form, "scalar", _gradient(_form), _exact_gradient))
+    register_operator(OperatorForm("gradient", _form, "scalar", _gradient(_form), _exact_gradient,
+                                   quantity="gradient"))
     register_operator(OperatorForm("divergence", _form, "vector", _divergence(_form),
-                                   _exact_divergence, magnitude=_gradient_size))
+                                   _exact_divergence, magnitude=_gradient_size,
+                                   quantity="divergence"))
 register_operator(OperatorForm("interpolation", "plain", "scalar", _interpolation,
                                lambda field, x: field.value(x)))
 register_operator(OperatorForm("laplacian", "morris", "scalar", _morris,
-                               lambda field, x: field.laplacian(x)))
+                               lambda field, x: field.laplacian(x), quantity="laplacian"))
 register_operator(OperatorForm("laplacian", "cleary", "vector", _cleary,
                                lambda field, x: field.laplacian(x),
                                "equals lap u only for divergence-free fields "
-                               "(its limit is lap u + 2 grad div u)"))
+                               "(its limit is lap u + 2 grad div u)", quantity="laplacian"))

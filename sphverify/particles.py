@@ -83,7 +83,20 @@ def jittered(box: Box, eps: float, jitter: float = 0.25, seed: int = 0) -> Parti
 LATTICES = {"cartesian": cartesian, "hexagonal": hexagonal, "jittered": jittered}
 
 
-def fill(box: Box, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
+def fill(domain, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
          seed: int = 0) -> ParticleSet:
-    """Fill ``box`` with particles of spacing ~eps on the named lattice."""
-    return LATTICES[lattice](box, eps, jitter=jitter, seed=seed)
+    """Fill ``domain`` with particles of spacing ~eps on the named lattice.
+
+    A box gets the lattice itself; any other domain the cartesian cells of spacing eps over its
+    bounding box whose centre is inside (DESIGN.md), each of volume eps^d.
+    """
+    if isinstance(domain, Box):
+        return LATTICES[lattice](domain, eps, jitter=jitter, seed=seed)
+    if lattice != "cartesian":
+        raise ValueError(f"the {lattice} lattice needs a box domain")
+    lo, hi = np.asarray(domain.lo), np.asarray(domain.hi)
+    counts = np.ceil((hi - lo) / eps).astype(int)
+    axes = [lo[k] + (np.arange(counts[k]) + 0.5) * eps for k in range(len(lo))]
+    x = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    x = x[domain.contains(x)]
+    return ParticleSet(x, np.full(len(x), eps ** len(lo)), (eps,) * len(lo))

@@ -24,13 +24,14 @@ __all__ = ["write_report", "headline", "markdown"]
 CASE = ["scene", "kernel", "operator", "variant", "treatment", "level", "path"]
 
 
-def _fmt_order(row) -> str:
-    if row is None:
-        return "—"
+def _fmt_order(row, short: bool = False) -> str:
+    """'+1.01 consistent (pred +1)'; with ``short``, a consistent order alone."""
     if row.verdict in ("exact", "no-data"):
         return row.verdict
     if row.verdict == "saturated":
         return f"saturated at {row.floor:.1e}"
+    if short and row.verdict == "consistent":
+        return f"{row.order:+.2f}"
     pred = "" if pd.isna(row.predicted) else f" (pred {row.predicted:+.0f})"
     return f"{row.order:+.2f} {row.verdict}{pred}"
 
@@ -39,7 +40,7 @@ def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str], pd.DataFrame]:
     """Per (scene, kernel, path): rows treatment, columns operator/variant.
 
     Each cell holds the boundary-band L-infinity order and verdict, with the interior order
-    beside it after a bar; on a periodic domain (no band) the interior order alone.
+    beside it (its verdict too unless consistent); on a periodic domain the interior alone.
     """
     tables = {}
     for key, g in orders[orders.norm == "linf"].groupby(["scene", "kernel", "path"], sort=True):
@@ -49,8 +50,8 @@ def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str], pd.DataFrame]:
             band, interior = by.get("band"), by.get("interior")
             text = _fmt_order(band) if band is not None else ""
             if interior is not None:
-                inner = _fmt_order(interior)
-                text = f"{text} \\| int {inner}" if text else f"int {inner}"
+                inner = _fmt_order(interior, short=bool(text))
+                text = f"{text} · int {inner}" if text else inner
             cells.setdefault(treatment, {})[f"{op}/{var}"] = text
         tables[key] = pd.DataFrame(cells).T.sort_index()
     return tables
@@ -84,7 +85,8 @@ def _convergence(results: pd.DataFrame) -> str:
 def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str]) -> str:
     """The report text: headline tables first, then the convergence table of every case."""
     lines = ["# sphverify report", "",
-             "Cells: boundary-band L∞ order and verdict \\| interior (`int`) order and verdict; "
+             "Cells: boundary-band L∞ order and verdict · interior (`int`) L∞ order (its verdict "
+             "when not consistent); "
              "`pred` is the expected order from `reference/expected.toml` where one is given. "
              "Orders are least-squares slopes of ln(error) against ln(h) (ln(eps) on a fixed-h "
              "path) over the finest three levels; verdict rules: `docs/verdicts.md`.", ""]
@@ -110,32 +112,41 @@ def _slope_triangle(ax, x0: float, y0: float, p: float, frac: float = 0.35) -> N
     ax.text(x0, math.sqrt(abs(y0 * y1)), f" {p:g}", ha="left", va="center", fontsize=7)
 
 
-def _figures(results: pd.DataFrame, orders: pd.DataFrame, folder: Path) -> list[str]:
+def _figures(results: pd.DataFrame, folder: Path) -> list[str]:
+    """One figure per (scene, kernel, path): a panel per operator/variant, a colour per treatment,
+    band L-infinity solid, interior dashed, slope triangles 1 and 2 at the fine end."""
     names = []
-    keys = ["scene", "kernel", "operator", "variant", "path"]
-    for key, g in results.groupby(keys, sort=True):
-        fig, ax = plt.subplots(figsize=(5.5, 4.0))
-        for i, (t, c) in enumerate(g.groupby("treatment", sort=True)):
-            c = c.sort_values("abscissa")
-            color = f"C{i % 10}"
-            if c.err_linf_band.notna().any():
-                ax.loglog(c.abscissa, c.err_linf_band, "o-", color=color, label=f"{t} band")
-            ax.loglog(c.abscissa, c.err_linf_interior, "s--", color=color, ms=3,
-                      label=f"{t} interior")
-        finest = g[g.abscissa == g.abscissa.min()]
-        y = np.nanmin(finest[["err_linf_band", "err_linf_interior"]].to_numpy())
-        if np.isfinite(y) and y > 0:
-            for p in (1, 2):
-                _slope_triangle(ax, g.abscissa.min() * 2.0 * p, y / 4, p)
-        ax.set_xlabel("eps" if key[-1] == "fixed-h" else "h")
-        ax.set_ylabel("L∞ error")
-        ax.grid(True, which="both", lw=0.3)
-        ax.set_title(f"{key[0]}: {key[2]}/{key[3]}, {key[1]}, {key[4]}", fontsize=9)
-        ax.legend(fontsize=6, ncol=2)
-        stem = "_".join(str(k) for k in key).replace("/", "-").replace("=", "")
+    for (scene, kernel, path), g in results.groupby(["scene", "kernel", "path"], sort=True):
+        panels = sorted(g.groupby(["operator", "variant"]).groups)
+        cols = min(4, len(panels))
+        rows = math.ceil(len(panels) / cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.7 * rows), squeeze=False)
+        for ax, (op, var) in zip(axes.flat, panels):
+            c = g[(g.operator == op) & (g.variant == var)]
+            for i, (t, d) in enumerate(c.groupby("treatment", sort=True)):
+                d = d.sort_values("abscissa")
+                if d.err_linf_band.notna().any():
+                    ax.loglog(d.abscissa, d.err_linf_band, "o-", color=f"C{i}", ms=3, label=t)
+                ax.loglog(d.abscissa, d.err_linf_interior, "s--", color=f"C{i}", ms=2, lw=0.8,
+                          label=None if d.err_linf_band.notna().any() else t)
+            y = np.nanmin(c[c.abscissa == c.abscissa.min()][
+                ["err_linf_band", "err_linf_interior"]].to_numpy())
+            if np.isfinite(y) and y > 0:
+                for p in (1, 2):
+                    _slope_triangle(ax, c.abscissa.min() * 2.0 * p, y / 4, p)
+            ax.set_title(f"{op}/{var}", fontsize=8)
+            ax.tick_params(labelsize=6)
+            ax.grid(True, which="both", lw=0.3)
+        for ax in list(axes.flat)[len(panels):]:
+            ax.axis("off")
+        axes[0, 0].legend(fontsize=6)
+        fig.suptitle(f"{scene}, {kernel}, {path}: L-inf error vs "
+                     f"{'eps' if path == 'fixed-h' else 'h'} (band solid, interior dashed)",
+                     fontsize=9)
+        stem = f"{scene}_{kernel}_{path}".replace("/", "-").replace("=", "").replace("^", "")
         name = f"figures/{stem}.png"
         fig.tight_layout()
-        fig.savefig(folder / name, dpi=80)
+        fig.savefig(folder / name, dpi=72)
         plt.close(fig)
         names.append(name)
     return names
@@ -150,7 +161,7 @@ def write_report(study, out: str | Path, figures: bool = True) -> Path:
         (tmp / "figures").mkdir()
         study.results.to_csv(tmp / "results.csv", index=False)
         study.orders.to_csv(tmp / "orders.csv", index=False)
-        names = _figures(study.results, study.orders, tmp) if figures else []
+        names = _figures(study.results, tmp) if figures else []
         (tmp / "report.md").write_text(markdown(study.results, study.orders, names))
         out.mkdir(exist_ok=True)
         if (out / "figures").exists():

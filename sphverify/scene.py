@@ -23,14 +23,17 @@ import tomllib
 
 from . import boundary, operators
 from .fields import AnalyticField, FieldError
+from .geometry import make_domain
 from .kernels import KERNELS
 
 __all__ = ["Scene", "Level", "SceneError", "load_scene", "scene_from_dict"]
 
 MAX_PARTICLES = 4_000_000
 MAX_PAIRS = 150_000_000     # ~10 GB of pair arrays: what a 24 GB machine holds with room
-DOMAIN_KINDS = ("interval", "rectangle", "box")
-FIELD_KINDS = ("analytic",)
+DOMAIN_DIM = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "ball": 3, "annulus": 2,
+              "lshape": 2, "mesh": None}
+DOMAIN_KINDS = tuple(DOMAIN_DIM)
+FIELD_KINDS = ("analytic", "poisson", "stokes", "heat")
 BOUNDARY_KINDS = ("dirichlet", "neumann")
 LATTICES = ("cartesian", "hexagonal", "jittered")
 
@@ -114,12 +117,8 @@ def _floats(value, path: str) -> list[float]:
     return out
 
 
-def _domain(t: dict, dim: int) -> dict:
+def _box_domain(t: dict, kind: str, dim: int) -> dict:
     _check_keys(t, {"kind", "bounds", "periodic"}, "domain")
-    kind = _get(t, "kind", str, "domain", choices=DOMAIN_KINDS)
-    want = {"interval": 1, "rectangle": 2, "box": 3}[kind]
-    if want != dim:
-        _fail("domain.kind", f"'{kind}' is {want}-D but dim = {dim}")
     bounds = _get(t, "bounds", list, "domain")
     rows = [bounds] if dim == 1 and bounds and not isinstance(bounds[0], list) else bounds
     if len(rows) != dim:
@@ -138,11 +137,74 @@ def _domain(t: dict, dim: int) -> dict:
     return {"kind": kind, "lo": lo, "hi": hi, "periodic": list(periodic)}
 
 
-def _field(t: dict, dim: int) -> dict:
-    _check_keys(t, {"kind", "u", "v", "boundary"}, "field")
+def _positive(t: dict, key: str) -> float:
+    v = _floats(_get(t, key, (int, float), "domain"), f"domain.{key}")[0]
+    if v <= 0:
+        _fail(f"domain.{key}", f"must be positive, got {v:g}")
+    return v
+
+
+def _domain(t: dict, dim: int, base: Path) -> dict:
+    kind = _get(t, "kind", str, "domain", choices=DOMAIN_KINDS)
+    want = DOMAIN_DIM[kind]
+    if want is not None and want != dim:
+        _fail("domain.kind", f"'{kind}' is {want}-D but dim = {dim}")
+    if kind in ("interval", "rectangle", "box"):
+        return _box_domain(t, kind, dim)
+    if kind in ("disc", "ball"):
+        _check_keys(t, {"kind", "center", "radius"}, "domain")
+        center = _floats(_get(t, "center", list, "domain"), "domain.center")
+        if len(center) != dim:
+            _fail("domain.center", f"expected {dim} coordinates, got {center!r}")
+        return {"kind": kind, "center": center, "radius": _positive(t, "radius")}
+    if kind == "annulus":
+        _check_keys(t, {"kind", "center", "inner", "outer"}, "domain")
+        center = _floats(_get(t, "center", list, "domain"), "domain.center")
+        inner, outer = _positive(t, "inner"), _positive(t, "outer")
+        if len(center) != 2 or not inner < outer:
+            _fail("domain", "an annulus needs a 2-D center and inner < outer")
+        return {"kind": kind, "center": center, "inner": inner, "outer": outer}
+    if kind == "lshape":
+        _check_keys(t, {"kind"}, "domain")
+        return {"kind": kind}
+    _check_keys(t, {"kind", "file"}, "domain")
+    path = Path(_get(t, "file", str, "domain"))
+    path = path if path.is_absolute() else (base / path)
+    if not path.exists():
+        _fail("domain.file", f"no such mesh file '{path}'")
+    return {"kind": kind, "file": str(path.resolve())}
+
+
+FEM_KEYS = {"f", "dirichlet", "neumann", "robin", "exact", "velocity", "exact_velocity",
+            "exact_pressure", "initial", "time", "dt", "theta", "degree", "mesh_size",
+            "target_error", "time_budget"}
+
+
+def fem_domain(domain: dict) -> dict:
+    """The scene's domain in the form of ``fem.ReferenceProblem``."""
+    if domain["kind"] in ("interval", "rectangle", "box"):
+        bounds = [[a, b] for a, b in zip(domain["lo"], domain["hi"])]
+        return {"kind": domain["kind"], "bounds": bounds[0] if len(bounds) == 1 else bounds}
+    return dict(domain)
+
+
+def _field(t: dict, dim: int, domain: dict) -> dict:
     kind = _get(t, "kind", str, "field", "analytic", choices=FIELD_KINDS)
-    out = {"kind": kind, "boundary": _get(t, "boundary", str, "field", "dirichlet",
-                                          choices=BOUNDARY_KINDS)}
+    boundary_kind = _get(t, "boundary", str, "field", "dirichlet", choices=BOUNDARY_KINDS)
+    if kind != "analytic":
+        _check_keys(t, {"kind", "boundary"} | FEM_KEYS, "field")
+        from .fem import FEMError, ReferenceProblem
+
+        if any(domain.get("periodic", [])):
+            _fail("field.kind", f"a '{kind}' reference needs a domain without periodic axes")
+        try:
+            problem = ReferenceProblem(kind=kind, domain=fem_domain(domain),
+                                       **{k: v for k, v in t.items() if k in FEM_KEYS})
+        except (FEMError, FieldError, TypeError) as e:
+            _fail("field", str(e).splitlines()[0])
+        return {"kind": kind, "boundary": boundary_kind, "problem": problem.to_dict()}
+    _check_keys(t, {"kind", "u", "v", "boundary"}, "field")
+    out = {"kind": kind, "boundary": boundary_kind}
     if "u" not in t and "v" not in t:
         _fail("field", "needs a scalar field u = \"...\" or a vector field v = [...]")
     for key in ("u", "v"):
@@ -239,6 +301,19 @@ def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
     return out
 
 
+def _mesh_bounds(domain: dict, dim: int):
+    """Bounding box of a mesh file, read once here to size the particle count."""
+    from .fem import FEMError, build_mesh
+
+    try:
+        mesh = build_mesh(domain)
+    except FEMError as e:
+        _fail("domain.file", str(e).splitlines()[0])
+    if mesh.dim() != dim:
+        _fail("domain.file", f"the mesh is {mesh.dim()}-D but dim = {dim}")
+    return mesh.p.min(axis=1), mesh.p.max(axis=1)
+
+
 def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     """Validate a scene given as a plain dict (the parsed TOML)."""
     _check_keys(data, {"name", "dim", "description", "domain", "field", "discretization",
@@ -247,8 +322,9 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     dim = _get(data, "dim", int, "", choices=(1, 2, 3))
     for section in ("domain", "field", "discretization", "study"):
         _get(data, section, dict, "")
-    domain = _domain(data["domain"], dim)
-    fld = _field(data["field"], dim)
+    base = Path(origin).parent if origin != "<scene>" else Path.cwd()
+    domain = _domain(data["domain"], dim, base)
+    fld = _field(data["field"], dim, domain)
     _check_periodic(domain, fld, dim)
     disc = data["discretization"]
     _check_keys(disc, {"kernels", "h", "h_over_eps", "eps_exponent", "eps_coefficient", "eps",
@@ -269,7 +345,16 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     if not 0.0 <= jitter < 0.5 or (jitter and lattice != "jittered"):
         _fail("discretization.jitter", "a fraction of eps in [0, 0.5), with lattice = 'jittered'")
     seed = _get(disc, "seed", int, "discretization", 0)
-    volume = math.prod(h - lo for lo, h in zip(domain["lo"], domain["hi"]))
+    box = domain["kind"] in ("interval", "rectangle", "box")
+    if not box and lattice != "cartesian":
+        _fail("discretization.lattice", f"the {lattice} lattice needs an interval, rectangle or "
+                                        f"box domain (this is a {domain['kind']})")
+    if domain["kind"] == "mesh":
+        lo, hi = _mesh_bounds(domain, dim)
+    else:
+        geo = make_domain(domain)
+        lo, hi = geo.lo, geo.hi
+    volume = math.prod(b - a for a, b in zip(lo, hi))
     ball = {1: 2.0, 2: math.pi, 3: 4.0 * math.pi / 3.0}[dim]
     support = max(KERNELS[k].radius_scale for k in kernels)
     for i, lv in enumerate(levels):
@@ -281,13 +366,19 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                   f"neighbour pairs (limits {MAX_PARTICLES:.0e}, {MAX_PAIRS:.0e}); coarsen it")
     study = data["study"]
     _check_keys(study, {"operators", "treatments"}, "study")
-    ops = _operators(_get(study, "operators", list, "study"), "u" in fld, "v" in fld)
+    has_u = "u" in fld or fld["kind"] in FIELD_KINDS[1:]
+    has_v = "v" in fld or fld["kind"] == "stokes"
+    ops = _operators(_get(study, "operators", list, "study"), has_u, has_v)
     treatments = _get(study, "treatments", list, "study")
-    periodic_all = all(domain["periodic"])
+    periodic_all = all(domain.get("periodic", [False]))
     for i, t in enumerate(treatments):
         if t not in boundary.TREATMENTS:
             _fail(f"study.treatments[{i}]",
                   f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")
+        if boundary.TREATMENTS[t].ghosts and not box:
+            _fail(f"study.treatments[{i}]",
+                  f"'{t}' builds mirror ghosts across flat faces: it needs an interval, "
+                  f"rectangle or box domain (ghosts on curved or polygonal walls: not yet)")
         if boundary.TREATMENTS[t].needs_walls == periodic_all:
             _fail(f"study.treatments[{i}]",
                   f"'{t}' needs a domain with walls" if periodic_all else

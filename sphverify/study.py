@@ -20,7 +20,7 @@ import scipy.sparse as sp
 from . import __version__, analysis, boundary, neighbors, operators
 from .boundary.images import make_images
 from .fields import AnalyticField
-from .geometry import Box
+from .geometry import make_domain
 from .kernels import get_kernel
 from .particles import fill
 from .scene import Scene, scene_from_dict
@@ -50,7 +50,8 @@ def tasks(scene: Scene) -> list[dict]:
 class Setup:
     """What a level shares between treatments and operators."""
 
-    box: Box
+    domain: object
+    eps: float
     x: np.ndarray
     volume: np.ndarray
     radius: float
@@ -64,32 +65,53 @@ class Setup:
 def prepare(scene: Scene, kernel_name: str, h: float, eps: float) -> Setup:
     """Particles, images (only when needed) and the one neighbour search per particle set."""
     t0 = time.perf_counter()
-    d = scene.domain
-    box = Box(tuple(d["lo"]), tuple(d["hi"]), tuple(d["periodic"]))
+    domain = make_domain(scene.domain)
     kernel = get_kernel(kernel_name)
-    parts = fill(box, eps, scene.lattice, scene.jitter, scene.seed)
+    parts = fill(domain, eps, scene.lattice, scene.jitter, scene.seed)
     radius = kernel.support(h)
     ghosts = any(boundary.get_treatment(t).ghosts for t in scene.treatments)
     fluid = operators.make_block(parts.x, parts.x, parts.volume,
                                  neighbors.pairs(parts.x, parts.x, radius), kernel, h)
     images = image_block = None
-    if ghosts or any(box.periodic):
-        images = make_images(box, parts.x, parts.volume, radius, walls=ghosts)
+    if ghosts or any(domain.periodic):
+        images = make_images(domain, parts.x, parts.volume, radius, walls=ghosts)
         image_block = operators.make_block(parts.x, images.y, images.volume,
                                            neighbors.pairs(parts.x, images.y, radius), kernel, h)
-    band = box.wall_distance(parts.x) < radius
-    return Setup(box, parts.x, parts.volume, radius, fluid, images, image_block, band,
+    band = domain.wall_distance(parts.x) < radius
+    return Setup(domain, parts.eps, parts.x, parts.volume, radius, fluid, images, image_block, band,
                  time.perf_counter() - t0)
 
 
-def _fields(scene: Scene) -> dict[str, AnalyticField]:
+def reference(scene: Scene):
+    """The scene's FEM reference (solved once, then read from the cache), or None."""
+    if scene.field["kind"] == "analytic":
+        return None
+    from .fem import ReferenceProblem, solve_reference
+
+    return solve_reference(ReferenceProblem.from_dict(scene.field["problem"]))
+
+
+def fields(scene: Scene) -> dict:
+    """The fields the operators act on: "scalar" (u; Stokes: the pressure) and "vector"."""
     f = scene.field
+    ref = reference(scene)
+    if ref is not None:
+        return {"scalar": ref.pressure, "vector": ref} if ref.is_vector else {"scalar": ref}
     out = {}
     if "u" in f:
         out["scalar"] = AnalyticField.from_text(f["u"], scene.dim)
     if "v" in f:
         out["vector"] = AnalyticField.from_text(f["v"], scene.dim)
     return out
+
+
+def _ref_errors(field, x: np.ndarray, quantity: str, regions: dict) -> dict:
+    """The reference's own error estimate per region (L-infinity); 0 for analytic fields."""
+    if not hasattr(field, "ref_err"):
+        return {f"ref_err_{r}": 0.0 for r in regions}
+    e = field.ref_err(x, quantity)
+    return {f"ref_err_{r}": float(e[m].max()) if m.any() else float("nan")
+            for r, m in regions.items()}
 
 
 def source_blocks(treatment: boundary.Treatment, s: Setup) -> list[operators.Block]:
@@ -111,7 +133,7 @@ def value_maps(treatment: boundary.Treatment, s: Setup, field, neumann: bool):
     n, ncomp = len(s.x), field.n_components
     maps = [(sp.identity(n, format="csr"), np.zeros((n, ncomp)))]
     if s.images is not None:
-        maps.append(boundary.extension(treatment, s.images, n, s.box, field, neumann))
+        maps.append(boundary.extension(treatment, s.images, n, s.domain, field, neumann))
     return maps
 
 
@@ -142,7 +164,7 @@ def run_task(task: dict) -> list[dict]:
     scene = scene_from_dict(task["scene"])
     level = scene.levels[task["level"]]
     s = prepare(scene, task["kernel"], level.h, level.eps)
-    fields = _fields(scene)
+    flds = fields(scene)
     neumann = scene.field["boundary"] == "neumann"
     n = len(s.x)
     regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
@@ -154,7 +176,7 @@ def run_task(task: dict) -> list[dict]:
         for opname, variant in scene.operators:
             t0 = time.perf_counter()
             form = operators.get_operator(opname, variant)
-            field = fields[form.acts_on]
+            field = flds[form.acts_on]
             if closing not in blocks:
                 blocks[closing] = source_blocks(treatment, s)
             if (closing, form) not in ops:       # assembled once, timed once, charged to each
@@ -172,14 +194,16 @@ def run_task(task: dict) -> list[dict]:
             row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
                    "operator": opname, "variant": variant, "treatment": tname,
                    "level": "discrete", "path": scene.path, "h": level.h,
-                   "eps": max(s.box.lengths / np.rint(s.box.lengths / level.eps)),
+                   "eps": s.eps,
                    "n_particles": n, "n_band": int(s.band.sum())}
             for region, mask in regions.items():
                 linf, l2 = _norms(err, s.volume, mask)
                 row[f"err_linf_{region}"], row[f"err_l2_{region}"] = linf, l2
                 row[f"rel_linf_{region}"], row[f"rel_l2_{region}"] = linf / scale, l2 / scale
-            row.update({"ref_err": 0.0, "time_s": seconds, "status": "ok",
-                        "version": __version__})
+            row.update(_ref_errors(field, s.x, form.quantity, regions))
+            row.update({"ref_err": row["ref_err_all"],
+                        "n_outside": getattr(field, "n_outside_last", 0), "time_s": seconds,
+                        "status": "ok", "version": __version__})
             row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
             rows.append(row)
     return rows
@@ -195,6 +219,8 @@ def _one_thread() -> None:
 def run(scene: Scene | list[Scene], executor: str | Executor = "serial") -> Study:
     """Run one or more scenes: ``executor`` is "serial", "processes" or any Executor."""
     scenes = scene if isinstance(scene, list) else [scene]
+    for sc in scenes:       # solve each reference once, here, so that every task reads the cache
+        reference(sc)
     todo = [t for sc in scenes for t in tasks(sc)]
     if executor == "serial":
         chunks = [run_task(t) for t in todo]

@@ -1,7 +1,7 @@
 """Operators as matrices: exactness (reproducing properties) and the interior continuous limit.
 
-Every value here goes through the harness's own path (study.prepare -> closure -> assemble ->
-affine, see conftest.apply_operator), so the matrices tested are the ones the numbers come from.
+Every value here goes through the harness's own path (study.prepare -> source blocks and value
+maps -> assemble -> affine, see conftest.operator_matrix): the matrices the stability analysis uses.
 """
 
 from __future__ import annotations
@@ -35,11 +35,10 @@ def jittered_2d(request, make_scene_dict):
     return request.param, lv.h, s
 
 
-@pytest.mark.parametrize("treatment", ["shepard"])
-def test_shepard_interpolation_of_a_constant_is_exact(jittered_2d, evaluate, treatment):
+def test_shepard_interpolation_of_a_constant_is_exact(jittered_2d, evaluate):
     """sum_j V_j c W_ij / gamma_i = c at every particle, band included (atol 1e-13)."""
     _, _, s = jittered_2d
-    got = evaluate(s, treatment, "interpolation", "plain", AnalyticField.from_text("2.5", 2))
+    got = evaluate(s, "shepard", "interpolation", "plain", AnalyticField.from_text("2.5", 2))
     np.testing.assert_allclose(got[:, 0], 2.5, rtol=0, atol=1e-13)
     plain = evaluate(s, "truncation", "interpolation", "plain", AnalyticField.from_text("2.5", 2))
     assert np.max(np.abs(plain[s.band, 0] - 2.5)) > 0.5      # without Shepard it is far off

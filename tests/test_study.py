@@ -184,10 +184,17 @@ def test_same_scene_same_numbers(make_scene_dict, serial_study):
     pd.testing.assert_frame_equal(serial_study.orders, again.orders)
 
 
-def test_seed_changes_the_numbers(make_scene_dict, serial_study):
-    other = sv.run(_jittered_scene(make_scene_dict, seed=12))
-    a, b = serial_study.results.err_linf_all.to_numpy(), other.results.err_linf_all.to_numpy()
-    assert not np.allclose(a, b, rtol=1e-6, atol=0)
+def test_seed_is_explicit_in_the_particles(make_scene_dict, serial_study):
+    """The jittered set depends on the scene's seed only: same seed, same set; other seed, other."""
+    scene = _jittered_scene(make_scene_dict)
+    lv = scene.levels[0]
+    a = study.prepare(scene, "wendland-c2", lv.h, lv.eps).x
+    b = study.prepare(scene, "wendland-c2", lv.h, lv.eps).x
+    c = study.prepare(_jittered_scene(make_scene_dict, seed=12), "wendland-c2", lv.h, lv.eps).x
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == c.shape and np.abs(a - c).max() > 0.1 * lv.eps
+    n = serial_study.results.n_particles.iloc[0]
+    assert n == len(a)
 
 
 def test_results_and_orders_follow_the_contract(serial_study):
