@@ -37,7 +37,7 @@ import pyamg
 import skfem
 import sympy
 from scipy.sparse import bmat
-from scipy.sparse.linalg import splu, spsolve
+from scipy.sparse.linalg import cg, splu, spsolve
 from skfem import (
     Basis,
     BilinearForm,
@@ -74,7 +74,7 @@ ELEMENTS = {"line": {1: ElementLineP1, 2: ElementLineP2},
             "tet": {1: ElementTetP1, 2: ElementTetP2}}
 FAMILY = {MeshLine1: "line", MeshTri1: "tri", MeshTri2: "tri", MeshTet1: "tet"}
 DIRECT_MAX = 20_000  # SPD systems with more unknowns go to pyamg SA + CG
-AMG_TOL = 1e-12
+AMG_TOL = 1e-11
 SAMPLE_MAX = 40_000
 _SYMBOLS = sympy.symbols("x y z")
 
@@ -503,16 +503,20 @@ def _load(basis, fn: Callable):
 
 
 def _solve_spd(A, b, D, x) -> np.ndarray:
-    """Solve with the Dirichlet dofs D eliminated: SuperLU up to DIRECT_MAX unknowns, else pyamg
-    smoothed aggregation + CG to relative residual AMG_TOL (notes §4). Strength threshold 0.1:
-    with pyamg's default 0 the P3/P4 aggregates grow so large that CG stalls (measured: P4,
-    h = 1/64, 500 iterations to 1e-7; with 0.1: 39 to 5e-12). If CG still misses the
-    tolerance, SuperLU is used."""
+    """Solve with the Dirichlet dofs D eliminated: SuperLU up to DIRECT_MAX unknowns, else CG
+    preconditioned by a pyamg smoothed-aggregation V-cycle (notes §4) to relative residual
+    AMG_TOL, falling back to SuperLU if that is missed by 100x.
+
+    Strength threshold 0.1: with pyamg's default 0 the P3/P4 aggregates grow so large that CG
+    stalls (measured: P4, h = 1/64, 500 iterations to 1e-7; with 0.1: 39 to 5e-12). scipy's CG,
+    not pyamg's: pyamg's drifts upwards when asked for a residual below its roundoff floor
+    (measured 1.3e-12, then 1e-9, P4 on the curved disc, 1.3e5 dofs)."""
     AII, bI, x, I = condense(A, b, x=x, D=D)
     if len(I) > DIRECT_MAX:
-        ml = pyamg.smoothed_aggregation_solver(AII.tocsr(), strength=("symmetric", {"theta": 0.1}))
-        x[I] = ml.solve(bI, tol=AMG_TOL, accel="cg", maxiter=500)
-        if np.linalg.norm(bI - AII @ x[I]) <= 10 * AMG_TOL * np.linalg.norm(bI):
+        AII = AII.tocsr()
+        ml = pyamg.smoothed_aggregation_solver(AII, strength=("symmetric", {"theta": 0.1}))
+        x[I] = cg(AII, bI, rtol=AMG_TOL, maxiter=500, M=ml.aspreconditioner())[0]
+        if np.linalg.norm(bI - AII @ x[I]) <= 100 * AMG_TOL * np.linalg.norm(bI):
             return x
     x[I] = splu(AII.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(bI)
     return x

@@ -15,6 +15,8 @@ from functools import cached_property
 import numba
 import numpy as np
 
+from .jit import both, pick
+
 __all__ = ["Pairs", "pairs"]
 
 
@@ -54,8 +56,7 @@ def _bin(y, lo, cell, ncell):
     return order, start
 
 
-@numba.njit(parallel=True, cache=True)
-def _walk(x, qorder, y, order, start, lo, cell, ncell, r2, indptr, indices, fill):
+def _walk_py(x, qorder, y, order, start, lo, cell, ncell, r2, indptr, indices, fill):
     """Count (fill=False) or write (fill=True) the neighbours of every query point.
 
     Queries ``x`` and sources ``y`` are both sorted by cell (x[t] is query qorder[t], y[s] is
@@ -88,6 +89,9 @@ def _walk(x, qorder, y, order, start, lo, cell, ncell, r2, indptr, indices, fill
     return counts
 
 
+_walk = both(_walk_py)
+
+
 def _pad3(x: np.ndarray) -> np.ndarray:
     out = np.zeros((len(x), 3))
     out[:, : x.shape[1]] = x
@@ -109,10 +113,11 @@ def pairs(x: np.ndarray, y: np.ndarray, radius: float) -> Pairs:
     x3 = np.ascontiguousarray(x3[qorder])
     r2 = float(radius) ** 2
     empty = np.zeros(0, np.int64)
-    counts = _walk(x3, qorder, y3, order, start, lo, cell, ncell, r2,
+    walk = pick(_walk, len(x3) * 20)
+    counts = walk(x3, qorder, y3, order, start, lo, cell, ncell, r2,
                    np.zeros(len(x3) + 1, np.int64), empty, False)
     indptr = np.zeros(len(x3) + 1, np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], np.int64)
-    _walk(x3, qorder, y3, order, start, lo, cell, ncell, r2, indptr, indices, True)
+    walk(x3, qorder, y3, order, start, lo, cell, ncell, r2, indptr, indices, True)
     return Pairs(indptr, indices, len(y3))

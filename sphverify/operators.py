@@ -41,6 +41,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from .jit import both, pick
 from .kernels import Kernel
 from .neighbors import Pairs
 
@@ -69,11 +70,11 @@ class Block:
 
     def rowsum(self, data: np.ndarray) -> np.ndarray:
         """sum_j data_ij for every target i."""
-        return _csr_rowsum(self.pairs.indptr, data)
+        return pick(_csr_rowsum, len(data))(self.pairs.indptr, data)
 
     def matvec(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
         """sum_j data_ij v_j for every target i."""
-        return _csr_matvec(self.pairs.indptr, self.pairs.indices, data, v)
+        return pick(_csr_matvec, len(data))(self.pairs.indptr, self.pairs.indices, data, v)
 
     def scaled(self, row_factor: np.ndarray | None = None,
                source_mask: np.ndarray | None = None) -> "Block":
@@ -86,8 +87,7 @@ class Block:
         return Block(self.pairs, self.dx, self.w * s, self.f * s, self.y)
 
 
-@numba.njit(parallel=True, cache=True)
-def _csr_matvec(indptr, indices, data, v):
+def _csr_matvec_py(indptr, indices, data, v):
     n = len(indptr) - 1
     out = np.zeros(n)
     for i in numba.prange(n):
@@ -98,8 +98,10 @@ def _csr_matvec(indptr, indices, data, v):
     return out
 
 
-@numba.njit(parallel=True, cache=True)
-def _csr_rowsum(indptr, data):
+_csr_matvec = both(_csr_matvec_py)
+
+
+def _csr_rowsum_py(indptr, data):
     n = len(indptr) - 1
     out = np.zeros(n)
     for i in numba.prange(n):
@@ -108,6 +110,9 @@ def _csr_rowsum(indptr, data):
             s += data[k]
         out[i] = s
     return out
+
+
+_csr_rowsum = both(_csr_rowsum_py)
 
 
 def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, kernel: Kernel,

@@ -103,7 +103,7 @@ def _get(table: dict, key: str, kind, path: str, default: Any = ..., choices=Non
         _fail(full, f"expected {' or '.join(k.__name__ for k in kinds)}, "
                     f"got {type(value).__name__} {value!r}")
     if choices is not None and value not in choices:
-        _fail(full, f"unknown value '{value}' (valid: {', '.join(choices)})")
+        _fail(full, f"unknown value '{value}' (valid: {', '.join(map(str, choices))})")
     return value
 
 
@@ -225,6 +225,8 @@ def _check_periodic(domain: dict, fld: dict, dim: int) -> None:
     """A periodic axis needs a field whose value and gradient repeat across it."""
     import numpy as np
 
+    if not any(domain.get("periodic", [])):
+        return
     lo, hi = np.array(domain["lo"]), np.array(domain["hi"])
     x = lo + (hi - lo) * np.random.default_rng(0).random((16, dim))
     for key in ("u", "v"):
@@ -252,6 +254,8 @@ def _levels(t: dict) -> tuple[list[Level], str]:
     if paths[0] == "h_over_eps":
         ratio = _floats(_get(t, "h_over_eps", (int, float), "discretization"),
                         "discretization.h_over_eps")[0]
+        if ratio <= 0:
+            _fail("discretization.h_over_eps", f"must be positive, got {ratio:g}")
         levels, path = [Level(v, v / ratio) for v in h], f"h/eps={ratio:g}"
     elif paths[0] == "eps_exponent":
         p = _floats(_get(t, "eps_exponent", (int, float), "discretization"),
@@ -331,6 +335,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                        "lattice", "jitter", "seed"}, "discretization")
     kernels = _get(disc, "kernels", list, "discretization")
     for i, k in enumerate(kernels):
+        if not isinstance(k, str):
+            _fail(f"discretization.kernels[{i}]", f"expected a kernel name, got {k!r}")
         if k not in KERNELS:
             _fail(f"discretization.kernels[{i}]",
                   f"unknown kernel '{k}' (valid: {', '.join(sorted(KERNELS))})")
@@ -345,6 +351,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     if not 0.0 <= jitter < 0.5 or (jitter and lattice != "jittered"):
         _fail("discretization.jitter", "a fraction of eps in [0, 0.5), with lattice = 'jittered'")
     seed = _get(disc, "seed", int, "discretization", 0)
+    if seed < 0:
+        _fail("discretization.seed", f"must be a non-negative integer, got {seed}")
     box = domain["kind"] in ("interval", "rectangle", "box")
     if not box and lattice != "cartesian":
         _fail("discretization.lattice", f"the {lattice} lattice needs an interval, rectangle or "
@@ -372,6 +380,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     treatments = _get(study, "treatments", list, "study")
     periodic_all = all(domain.get("periodic", [False]))
     for i, t in enumerate(treatments):
+        if not isinstance(t, str):
+            _fail(f"study.treatments[{i}]", f"expected a treatment name, got {t!r}")
         if t not in boundary.TREATMENTS:
             _fail(f"study.treatments[{i}]",
                   f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")

@@ -9,6 +9,7 @@ treatment, no operator that is not listed).
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
@@ -225,7 +226,9 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial") -> Stud
     if executor == "serial":
         chunks = [run_task(t) for t in todo]
     elif executor == "processes":
-        with ProcessPoolExecutor(initializer=_one_thread) as pool:
+        # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(mp_context=ctx, initializer=_one_thread) as pool:
             chunks = list(pool.map(run_task, todo, chunksize=1))
     else:
         chunks = list(executor.map(run_task, todo))

@@ -106,9 +106,6 @@ def test_bad_scene_is_one_line_naming_the_key(make_scene_dict, dim, mutate, pref
         assert part in msg, (part, msg)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason=(
-    "BUG: scene._get joins int choices: dim = 4 raises TypeError ('sequence item 0: expected str "
-    "instance, int found') instead of SceneError 'dim: unknown value 4 (valid: 1, 2, 3)'"))
 def test_dim_out_of_range(make_scene_dict):
     d = make_scene_dict()
     d["dim"] = 4
@@ -116,9 +113,6 @@ def test_dim_out_of_range(make_scene_dict):
     assert msg.startswith("dim:") and "1, 2, 3" in msg
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason=(
-    "BUG: a non-string (unhashable) kernel or treatment name, e.g. kernels = [['cubic']], raises "
-    "TypeError 'unhashable type: list' from the registry lookup instead of a SceneError"))
 @pytest.mark.parametrize("table,key", [("discretization", "kernels"), ("study", "treatments")])
 def test_name_list_with_a_non_string(make_scene_dict, table, key):
     d = make_scene_dict()
@@ -126,17 +120,11 @@ def test_name_list_with_a_non_string(make_scene_dict, table, key):
     assert _error(d).startswith(f"{table}.{key}[0]:")
 
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError, reason=(
-    "BUG: h_over_eps = 0 raises ZeroDivisionError in scene._levels (eps = h / 0) instead of a "
-    "SceneError naming discretization.h_over_eps"))
 def test_zero_h_over_eps(make_scene_dict):
     d = make_scene_dict(discretization={"h_over_eps": 0})
     assert _error(d).startswith("discretization")
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "BUG: a negative discretization.seed is accepted by validation; the jittered lattice then "
-    "fails in run() with numpy's ValueError 'expected non-negative integer'"))
 def test_negative_seed_is_rejected_or_runs(make_scene_dict):
     """Either validation rejects the seed (one line naming it) or the scene runs."""
     d = make_scene_dict(discretization={"lattice": "jittered", "seed": -1})

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from unittest import mock
 
 import numpy as np
@@ -239,10 +238,6 @@ def test_reported_errors_are_those_of_the_operator_matrix(make_scene_dict, evalu
         assert row.n_particles == len(s.x)
 
 
-@pytest.mark.xfail(strict=True, raises=BrokenProcessPool, reason=(
-    "BUG: run(executor='processes') uses a fork-based ProcessPoolExecutor; once the parent has run "
-    "numba's parallel (OpenMP) code, e.g. any serial run, the children abort with 'fork() called "
-    "from a process already using GNU OpenMP, this is unsafe' -> BrokenProcessPool"))
 def test_processes_equal_serial(make_scene_dict, serial_study):
     parallel = sv.run(_jittered_scene(make_scene_dict), executor="processes")
     pd.testing.assert_frame_equal(_strip(serial_study.results), _strip(parallel.results))
