@@ -168,7 +168,8 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFi
     relative to the field); mildly growing (``p <= -zero_order``): ``divergent`` if the last
     pairwise order is ``< -zero_order``, else ``not-asymptotic``; positive (``p >= zero_order``):
     ``not-asymptotic`` if the pairwise orders inside the window spread by more than
-    ``spread``, else ``consistent``. A non-finite fit is ``not-asymptotic``.
+    ``spread``, else ``consistent``. A non-finite fit, or one from only two levels (a single
+    pairwise order shows no trend), is ``not-asymptotic``.
 
     Parameters
     ----------
@@ -201,7 +202,7 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFi
     finest_ref = ref_err[-1]
     if not np.isfinite(finest_ref) or (finest_ref > 0 and err[-1] <= rules.ref_ratio * finest_ref):
         return fit("reference-limited")
-    if not np.isfinite(p):
+    if not np.isfinite(p) or n < 3:     # two levels give one pairwise order: no trend to judge
         return fit("not-asymptotic")
     if p <= rules.divergent_order:
         return fit("divergent")

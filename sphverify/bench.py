@@ -125,7 +125,8 @@ def _size(n_target: int) -> dict:
         maps = [(sp.identity(n, format="csr"), np.zeros((n, len(u) // n)))]  # u_b = I u + 0
         field = u.reshape(-1, n).T
         t_asm, op_ = _best(lambda form=form: operators.assemble(form, [block], x), repeats)
-        t_app, ours = _best(lambda op_=op_, field=field: study.evaluate(op_, maps, field), repeats)
+        t_app, ours = _best(
+            lambda op_=op_, maps=maps, field=field: study.evaluate(op_, maps, field), repeats)
         ours = ours.T.ravel()
         t_mat, (M, _) = _best(lambda op_=op_, maps=maps: study.affine(op_, maps), repeats)
         t_basm, B = _best(lambda op=op: _baseline(op, *base, n), repeats)

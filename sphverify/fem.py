@@ -34,7 +34,6 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pyamg
-import skfem
 import sympy
 from scipy.sparse import bmat
 from scipy.sparse.linalg import cg, splu, spsolve
@@ -53,6 +52,7 @@ from skfem import (
     FacetBasis,
     Functional,
     LinearForm,
+    MeshLine,
     MeshLine1,
     MeshTet1,
     MeshTri1,
@@ -60,6 +60,7 @@ from skfem import (
     condense,
 )
 from skfem.helpers import ddot, div, dot, grad
+from skfem.io.meshio import from_meshio
 
 from . import pointeval, refcache
 from .fields import AnalyticField, FieldError, parse_expression
@@ -328,7 +329,7 @@ def _box(domain, h):
 
 def _interval(domain, h):
     (a, b), = _bounds(domain)
-    m = MeshLine1(_axis(a, b, h))
+    m = MeshLine(_axis(a, b, h))
     return m.with_boundaries({"left": lambda x: x[0] < 0.5 * (a + b),
                               "right": lambda x: x[0] > 0.5 * (a + b)})
 
@@ -377,7 +378,7 @@ def _lshape(domain, h):
 def _read_mesh(domain: dict):
     path = Path(domain["file"])
     try:
-        m = skfem.io.meshio.from_meshio(meshio.read(path))
+        m = from_meshio(meshio.read(path))
     except Exception as exc:  # meshio and from_meshio raise many types; report one line
         raise FEMError(f"cannot read mesh file {path}: {_one_line(exc)}") from None
     if type(m) not in FAMILY:
@@ -789,7 +790,7 @@ def _sample_points(mesh) -> np.ndarray:
     by a stride to at most SAMPLE_MAX points, shape (n, dim)."""
     pts = []
     for basis in (Basis(mesh, mesh.elem(), intorder=4), FacetBasis(mesh, mesh.elem(), intorder=4)):
-        x = basis.global_coordinates().value.reshape(mesh.dim(), -1).T
+        x = np.asarray(basis.global_coordinates()).reshape(mesh.dim(), -1).T
         pts.append(x[:: max(1, math.ceil(len(x) / SAMPLE_MAX))])
     return np.vstack(pts)
 

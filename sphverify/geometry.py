@@ -1,9 +1,10 @@
 """Domains: inside test, distance to the walls, and the flat faces that walls and images use.
 
 Every domain has ``dim``, a bounding box ``lo``/``hi``, ``periodic`` flags, ``contains(x)`` and
-``wall_distance(x)`` (distance to the true boundary, which defines the boundary band). Axis-aligned
-boxes (``interval``, ``rectangle``, ``box``) also have flat ``faces`` — each axis walled or periodic,
-a face the plane ``x[axis] = position`` with outward normal ``side * e_axis`` — which the mirror
+``wall_distance(x)`` (distance to the true boundary, which defines the boundary band).
+Axis-aligned boxes (``interval``, ``rectangle``, ``box``) also have flat ``faces`` — each axis
+walled or periodic, a face the plane ``x[axis] = position`` with outward normal
+``side * e_axis`` — which the mirror
 ghosts and periodic images use. Discs/balls, annuli and polygons (the L-shape) have walls but no
 faces: treatments that need ghosts are not available on them yet.
 """

@@ -168,6 +168,17 @@ class Assembled:
                     out[:, a] += b.matvec(coef, np.ascontiguousarray(u[:, c]))
         return out
 
+    def bound(self, sources: list[np.ndarray], own: np.ndarray) -> np.ndarray:
+        """sum over entries of sum_j |coef_ij| e_j + |diag_i| e_i: how far the operator can move
+        when its input values carry errors of size e (per source, and per target) — (n,)."""
+        out = np.zeros(len(own))
+        for row in self.entries:
+            for e in row:
+                out += np.abs(e.diag) * own
+                for b, coef, err in zip(self.blocks, e.coef, sources):
+                    out += b.matvec(np.abs(coef), np.ascontiguousarray(err))
+        return out
+
     def matrices(self) -> tuple[list[sp.csr_matrix], sp.csr_matrix]:
         """(R_b per block, S): sum_b R_b u_b + S u_t, vectors stacked component-major."""
         R = [sp.bmat([[b.matrix(e.coef[ib]) for e in row] for row in self.entries], format="csr")

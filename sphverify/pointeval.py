@@ -270,8 +270,8 @@ def locate(mesh, x: np.ndarray, geometry: Geometry | None = None) -> Location:
     Location
         Outside points carry their nearest element and extrapolated reference coordinates.
     """
-    x = np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(len(x), -1))
-    if x.shape[1] != mesh.dim():
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != mesh.dim():
         raise ValueError(f"points must have shape (n, {mesh.dim()}), got {x.shape}")
     geo = geometry or Geometry(mesh)
     cells, score = geo.grid.find(x)
@@ -348,7 +348,7 @@ def eval_matrices(basis, loc: Location) -> tuple[csr_matrix, list[csr_matrix]]:
     dphi = np.empty((dim, nb, n))
     for j in range(nb):
         field = basis.elem.gbasis(mapping, X, j, tind=loc.cells)[0]
-        phi[j] = field.value[:, 0]
+        phi[j] = np.asarray(field)[:, 0]
         dphi[:, j] = field.grad[:, :, 0]
     indices = basis.element_dofs[:, loc.cells].T.ravel()
     indptr = np.arange(0, n * nb + 1, nb)

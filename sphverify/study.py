@@ -106,11 +106,20 @@ def fields(scene: Scene) -> dict:
     return out
 
 
-def _ref_errors(field, x: np.ndarray, quantity: str, regions: dict) -> dict:
-    """The reference's own error estimate per region (L-infinity); 0 for analytic fields."""
+def _ref_errors(field, x: np.ndarray, op: operators.Assembled, maps, quantity: str,
+                regions: dict) -> dict:
+    """The reference's error as the SPH measurement sees it, per region (L-infinity).
+
+    Two parts: the reference's own error estimate of the exact operator value (``quantity``),
+    and the error of the input values it hands the particles, carried through the operator:
+    sum_j |coef_ij| e_j (a derivative operator multiplies a value error by ~ 1/h or 1/h^2, so a
+    reference accurate in its values can still limit a Laplacian). 0 for analytic fields.
+    """
     if not hasattr(field, "ref_err"):
         return {f"ref_err_{r}": 0.0 for r in regions}
-    e = field.ref_err(x, quantity)
+    e_in = field.ref_err(x, "value")
+    carried = op.bound([np.abs(P) @ e_in for P, _ in maps], e_in)
+    e = field.ref_err(x, quantity) + carried
     return {f"ref_err_{r}": float(e[m].max()) if m.any() else float("nan")
             for r, m in regions.items()}
 
@@ -201,7 +210,7 @@ def run_task(task: dict) -> list[dict]:
                 linf, l2 = _norms(err, s.volume, mask)
                 row[f"err_linf_{region}"], row[f"err_l2_{region}"] = linf, l2
                 row[f"rel_linf_{region}"], row[f"rel_l2_{region}"] = linf / scale, l2 / scale
-            row.update(_ref_errors(field, s.x, form.quantity, regions))
+            row.update(_ref_errors(field, s.x, op, maps[form.acts_on], form.quantity, regions))
             row.update({"ref_err": row["ref_err_all"],
                         "n_outside": getattr(field, "n_outside_last", 0), "time_s": seconds,
                         "status": "ok", "version": __version__})

@@ -235,3 +235,8 @@ def test_orders_table_failed_group_reported():
     df.loc[df.scene == "torus", "status"] = "error"
     torus = orders_table(df).query("scene == 'torus'")
     assert len(torus) == 6 and (torus.verdict == "no-data").all()
+
+
+def test_two_levels_show_no_trend():
+    fit = verdict_of([0.1, 0.05], [1e-2, 2.5e-3])
+    assert fit.order == pytest.approx(2.0) and fit.verdict == "not-asymptotic"

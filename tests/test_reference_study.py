@@ -1,0 +1,74 @@
+"""SPH errors measured against a FEM reference agree with the same scene against the exact field.
+
+Wherever a row is not reference-limited, the FEM-measured error must match the exact-measured one
+to within 2 % (issue 3); where they differ by more, the reference error estimate must have said so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import sphverify as sv
+from sphverify.fem import FEMField
+
+EXACT = "exp(x)*sin(y)"
+
+
+def _scenes(domain: dict, cache) -> tuple[sv.Scene, sv.Scene]:
+    base = {"dim": 2, "domain": domain,
+            "discretization": {"kernels": ["wendland-c4"], "h": [0.2, 0.1, 0.05],
+                               "h_over_eps": 3.0},
+            "study": {"operators": ["interpolation", "gradient/standard", "gradient/corrected",
+                                    "laplacian"], "treatments": ["truncation", "shepard"]}}
+    fem = sv.scene_from_dict({**base, "name": "fem", "field": {
+        "kind": "poisson", "f": "0", "dirichlet": EXACT, "exact": EXACT}})
+    exact = sv.scene_from_dict({**base, "name": "exact",
+                                "field": {"kind": "analytic", "u": EXACT}})
+    return fem, exact
+
+
+@pytest.mark.parametrize("domain", [
+    {"kind": "disc", "center": [0.0, 0.0], "radius": 1.0},
+    {"kind": "rectangle", "bounds": [[0.0, 1.0], [0.0, 1.0]]},
+])
+def test_fem_reference_measures_what_the_exact_field_measures(domain, tmp_path, monkeypatch):
+    monkeypatch.setattr("sphverify.refcache.DEFAULT_DIR", tmp_path)
+    fem, exact = _scenes(domain, tmp_path)
+    a, b = sv.run(fem).results, sv.run(exact).results
+    keys = ["operator", "variant", "treatment", "h"]
+    m = a.merge(b, on=keys, suffixes=("_fem", "_exact"))
+    assert len(m) == len(a) == len(b) == 3 * 4 * 2
+    checked = 0
+    for region in ("band", "interior", "all"):
+        e_fem, e_exact = m[f"err_linf_{region}_fem"], m[f"err_linf_{region}_exact"]
+        ref = m[f"ref_err_{region}_fem"]
+        trusted = e_exact > 10 * ref          # not reference-limited
+        diff = (e_fem - e_exact).abs()
+        assert (diff[trusted] <= 0.02 * e_exact[trusted]).all(), m[trusted & (diff > 0.02 * e_exact)]
+        # where the two disagree, the reference's own estimate covers the difference
+        assert (diff <= ref * 1.0001 + 1e-14).all()
+        checked += int(trusted.sum())
+    assert checked >= 30                      # most rows are measurable, not reference-limited
+
+
+def test_second_run_reads_the_cache(tmp_path, monkeypatch):
+    monkeypatch.setattr("sphverify.refcache.DEFAULT_DIR", tmp_path)
+    fem, _ = _scenes({"kind": "disc", "center": [0.0, 0.0], "radius": 1.0}, tmp_path)
+    before = FEMField.solves
+    sv.run(fem)
+    solved = FEMField.solves - before
+    assert solved >= 2                        # two solves: the reported one and the estimator
+    sv.run(fem)
+    assert FEMField.solves - before == solved  # nothing solved the second time
+
+
+def test_ref_err_is_in_every_row_and_zero_for_analytic_fields(tmp_path, monkeypatch):
+    monkeypatch.setattr("sphverify.refcache.DEFAULT_DIR", tmp_path)
+    fem, exact = _scenes({"kind": "rectangle", "bounds": [[0.0, 1.0], [0.0, 1.0]]}, tmp_path)
+    b = sv.run(exact).results
+    assert (b.ref_err == 0).all() and (b.n_outside == 0).all()
+    a = sv.run(fem).results
+    assert (a.ref_err > 0).all() and np.isfinite(a.ref_err).all()
+    assert isinstance(a, pd.DataFrame)
