@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
 import tomllib
 
 from . import boundary, kernels, operators, report
+from .fem import FEMError
 from .gate import GateError, check, load_expected, predicted
 from .scene import SceneError, load_scene
 from .study import run
@@ -46,12 +48,20 @@ def default_suite() -> list[str]:
     return tomllib.loads((SCENES / "suite.toml").read_text())["default"]
 
 
-def _run(scene_names: list[str], out: str, executor: str, figures: bool, expected: Path | None):
+def _run(scene_names: list[str], out: str, executor: str, figures: bool, expected: Path | None,
+         vtu: bool = False):
     scenes = [load_scene(_scene_path(s)) for s in scene_names]
-    study = run(scenes, executor=executor)
+    staging = Path(out) / ".vtu-partial" if vtu else None
+    if staging is not None and staging.exists():
+        shutil.rmtree(staging)
+    study = run(scenes, executor=executor, vtu=None if staging is None else str(staging))
     if expected is not None and expected.exists():
         study.orders = predicted(study.orders, expected)
     report.write_report(study, out, figures=figures)
+    if staging is not None:
+        if (Path(out) / "vtu").exists():
+            shutil.rmtree(Path(out) / "vtu")
+        staging.rename(Path(out) / "vtu")
     for (scene, kernel, path), table in report.headline(study.orders).items():
         print(f"\n{scene} — {kernel}, {path}\n{table.to_markdown()}")
     bad = (study.results.status != "ok").sum()
@@ -76,6 +86,21 @@ def _gate(results: str, expected: str, strict: bool) -> int:
     n = len(load_expected(expected))
     print(f"gate: {n} expectations, {len(shortfalls)} shortfalls")
     return 1 if shortfalls else 0
+
+
+def _cache(clear: bool) -> int:
+    from .refcache import DEFAULT_DIR, cache_clear, cache_list
+
+    if clear:
+        print(f"removed {cache_clear()} cached reference(s) from {DEFAULT_DIR}")
+        return 0
+    entries = cache_list()
+    for e in entries:
+        print(f"{e['key'][:12]}  {e['kind']:8s} {e['domain'].get('kind', '?'):10s} "
+              f"{e['element']} n_dofs={e['n_dofs']} est_err={e['est_err']} "
+              f"{e['bytes'] / 1e6:.1f} MB  {e['created']}")
+    print(f"{len(entries)} cached reference(s) in {DEFAULT_DIR}")
+    return 0
 
 
 def _list() -> int:
@@ -119,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     p_run = sub.add_parser("run", help="run scene files and write a report")
     p_run.add_argument("scenes", nargs="+")
     p_run.add_argument("--out", default="out")
+    p_run.add_argument("--vtu", action="store_true",
+                       help="also write DIR/vtu/*.vtu: particles with operator values and errors")
     for p in (p_run, parser):
         p.add_argument("--executor", default="processes", choices=["serial", "processes"],
                        help="processes (default): one worker per core; serial: in this process")
@@ -129,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     p_gate.add_argument("--strict", action="store_true",
                         help="also fail on not-asymptotic / reference-limited / no-data")
     sub.add_parser("list", help="kernels, operators, treatments, scenes")
+    p_cache = sub.add_parser("cache", help="the solved FEM references in reference/cache")
+    group = p_cache.add_mutually_exclusive_group()
+    group.add_argument("--list", action="store_true", help="list them (the default)")
+    group.add_argument("--clear", action="store_true", help="remove them")
     p_bench = sub.add_parser("bench", help="performance benchmarks")
     p_bench.add_argument("--json")
     p_bench.add_argument("--sizes", default="1e4,1e5,1e6")
@@ -138,12 +169,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command is None:
             return _run(default_suite(), "reports", args.executor, not args.no_figures, EXPECTED)
         if args.command == "run":
-            return _run(args.scenes, args.out, args.executor, not args.no_figures, EXPECTED)
+            return _run(args.scenes, args.out, args.executor, not args.no_figures, EXPECTED,
+                        args.vtu)
+        if args.command == "cache":
+            return _cache(args.clear)
         if args.command == "gate":
             return _gate(args.results, args.expected, args.strict)
         if args.command == "list":
             return _list()
         return _bench(args.json, args.sizes, args.out)
-    except (UsageError, SceneError, GateError) as e:
+    except (UsageError, SceneError, GateError, FEMError) as e:
         print(f"sphverify: error: {e}", file=sys.stderr)
         return 2

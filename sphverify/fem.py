@@ -22,8 +22,10 @@ for the rest.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
+import io
 import math
 import time
 from collections import OrderedDict
@@ -377,10 +379,13 @@ def _lshape(domain, h):
 
 def _read_mesh(domain: dict):
     path = Path(domain["file"])
-    try:
-        m = from_meshio(meshio.read(path))
-    except Exception as exc:  # meshio and from_meshio raise many types; report one line
-        raise FEMError(f"cannot read mesh file {path}: {_one_line(exc)}") from None
+    said = io.StringIO()
+    try:   # meshio prints to the terminal and calls sys.exit on an unknown format: keep it quiet
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            m = from_meshio(meshio.read(path))
+    except (Exception, SystemExit) as exc:
+        why = " ".join(said.getvalue().split()) or _one_line(exc)
+        raise FEMError(f"cannot read mesh file {path}: {why}") from None
     if type(m) not in FAMILY:
         raise FEMError(f"mesh file {path}: {type(m).__name__} is not supported (simplex "
                        "meshes: line, triangle, triangle6, tetra)")

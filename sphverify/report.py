@@ -58,23 +58,30 @@ def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str], pd.DataFrame]:
 
 
 def _convergence(results: pd.DataFrame) -> str:
-    cols = ["n_particles", "eps", "h", "err_linf_band", "err_linf_interior", "err_l2_all"]
+    """Per case: N, eps, h, h/eps, errors with pairwise orders, the reference's own error beside
+    each SPH error (when the field is a FEM reference), and the time."""
+    cols = ["err_linf_band", "err_linf_interior", "err_l2_all"]
     out = []
     for key, g in results.groupby(CASE, sort=True):
         g = g.sort_values("abscissa", ascending=False)
+        fem = bool((g.ref_err > 0).any())
+        head = ["N", "eps", "h", "h/eps", "L∞ band", "p"] + (["ref band"] if fem else []) + [
+            "L∞ interior", "p"] + (["ref int"] if fem else []) + ["L2 all", "p", "time [s]"]
         out.append(f"#### {' · '.join(str(k) for k in key)}\n")
-        out.append("| N | eps | h | h/eps | Linf band | p | Linf interior | p | L2 all | p | "
-                   "time [s] |\n|---|---|---|---|---|---|---|---|---|---|---|")
+        out.append("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
         prev = None
         for r in g.itertuples():
             cells = [f"{r.n_particles}", f"{r.eps:.3g}", f"{r.h:.3g}", f"{r.h / r.eps:.3g}"]
-            for c in cols[3:]:
+            for c in cols:
                 v = getattr(r, c)
                 p = "-"
                 if prev is not None and v > 0 and getattr(prev, c) > 0:
                     ratio = math.log(getattr(prev, c) / v) / math.log(prev.abscissa / r.abscissa)
                     p = f"{ratio:.2f}"
                 cells += ["—" if np.isnan(v) else f"{v:.3e}", p]
+                region = c.rsplit("_", 1)[1]
+                if fem and region != "all":
+                    cells.append(f"{getattr(r, f'ref_err_{region}'):.1e}")
             cells.append(f"{r.time_s:.3f}")
             out.append("| " + " | ".join(cells) + " |")
             prev = r

@@ -41,9 +41,9 @@ class Study:
     orders: pd.DataFrame
 
 
-def tasks(scene: Scene) -> list[dict]:
-    """One serialisable task per kernel and level."""
-    return [{"scene": scene.to_dict(), "kernel": k, "level": i}
+def tasks(scene: Scene, vtu: str | None = None) -> list[dict]:
+    """One serialisable task per kernel and level (``vtu``: a folder for particle files)."""
+    return [{"scene": scene.to_dict(), "kernel": k, "level": i, "vtu": vtu}
             for k in scene.kernels for i in range(len(scene.levels))]
 
 
@@ -182,7 +182,7 @@ def run_task(task: dict) -> list[dict]:
     for tname in scene.treatments:
         treatment = boundary.get_treatment(tname)
         closing = (treatment.ghosts, treatment.shepard)
-        maps = {}
+        maps, arrays = {}, {"band": s.band.astype(float)}
         for opname, variant in scene.operators:
             t0 = time.perf_counter()
             form = operators.get_operator(opname, variant)
@@ -200,6 +200,7 @@ def run_task(task: dict) -> list[dict]:
             seconds = s.seconds + t_assemble + time.perf_counter() - t1
             exact = form.exact(field, s.x).reshape(n, -1)
             err = np.linalg.norm(got - exact, axis=1)
+            arrays[f"{opname}-{variant}"], arrays[f"error {opname}-{variant}"] = got, err
             scale = form.scale(field, s.x, exact)
             row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
                    "operator": opname, "variant": variant, "treatment": tname,
@@ -216,6 +217,8 @@ def run_task(task: dict) -> list[dict]:
                         "status": "ok", "version": __version__})
             row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
             rows.append(row)
+        if task.get("vtu"):
+            _write_vtu(task, scene, tname, s.x, arrays)
     return rows
 
 
@@ -226,12 +229,26 @@ def _one_thread() -> None:
     numba.set_num_threads(1)
 
 
-def run(scene: Scene | list[Scene], executor: str | Executor = "serial") -> Study:
-    """Run one or more scenes: ``executor`` is "serial", "processes" or any Executor."""
+def _write_vtu(task: dict, scene: Scene, treatment: str, x: np.ndarray, arrays: dict) -> None:
+    """The particles of one (kernel, level, treatment) with every operator's value and error."""
+    from pathlib import Path
+
+    from .pointeval import write_particles_vtu
+
+    folder = Path(task["vtu"])
+    folder.mkdir(parents=True, exist_ok=True)
+    name = f"{scene.name}_{task['kernel']}_level{task['level']}_{treatment}.vtu"
+    write_particles_vtu(folder / name, x, arrays)
+
+
+def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
+        vtu: str | None = None) -> Study:
+    """Run one or more scenes: ``executor`` is "serial", "processes" or any Executor; ``vtu``,
+    a folder, also writes the particles with their operator values and errors (ParaView)."""
     scenes = scene if isinstance(scene, list) else [scene]
     for sc in scenes:       # solve each reference once, here, so that every task reads the cache
         reference(sc)
-    todo = [t for sc in scenes for t in tasks(sc)]
+    todo = [t for sc in scenes for t in tasks(sc, vtu)]
     if executor == "serial":
         chunks = [run_task(t) for t in todo]
     elif executor == "processes":

@@ -143,3 +143,55 @@ def test_non_periodic_field_on_a_periodic_domain_is_rejected(tmp_path, capsys):
         '"truncation", "shepard"', '"none"')
     assert main(["run", _write(tmp_path, text), "--out", str(tmp_path / "o")]) == 2
     assert "not periodic across axis 0" in capsys.readouterr().err
+
+
+FEM = """
+name = "disc"
+dim = 2
+[domain]
+kind = "disc"
+center = [0.0, 0.0]
+radius = 1.0
+[field]
+kind = "poisson"
+f = "0"
+dirichlet = "exp(x)*sin(y)"
+[discretization]
+kernels = ["wendland-c4"]
+h = [0.3, 0.2, 0.15]
+h_over_eps = 3.0
+[study]
+operators = ["gradient/corrected"]
+treatments = ["shepard"]
+"""
+
+
+def test_run_vtu_and_cache_commands(tmp_path, capsys, monkeypatch):
+    import meshio
+
+    monkeypatch.setattr("sphverify.refcache.DEFAULT_DIR", tmp_path / "cache")
+    out = tmp_path / "out"
+    assert main(["run", _write(tmp_path, FEM), "--out", str(out), "--vtu", "--executor",
+                 "serial", "--no-figures"]) == 0
+    files = sorted((out / "vtu").glob("*.vtu"))
+    assert len(files) == 3 and not (out / ".vtu-partial").exists()
+    mesh = meshio.read(files[0])
+    assert "error gradient-corrected" in mesh.point_data and "band" in mesh.point_data
+    capsys.readouterr()
+    assert main(["cache", "--list"]) == 0
+    assert "1 cached reference(s)" in capsys.readouterr().out
+    assert main(["cache", "--clear"]) == 0
+    assert "removed 1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("content, message", [
+    ("this is not a mesh", "cannot read mesh file"),
+])
+def test_unreadable_mesh_is_one_line_and_exit_2(tmp_path, capsys, content, message):
+    mesh = tmp_path / "bad.msh"
+    mesh.write_text(content)
+    text = FEM.replace('kind = "disc"\ncenter = [0.0, 0.0]\nradius = 1.0',
+                       f'kind = "mesh"\nfile = "{mesh}"')
+    assert main(["run", _write(tmp_path, text), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
