@@ -57,6 +57,7 @@ from skfem import (
     MeshLine,
     MeshLine1,
     MeshTet1,
+    MeshTet2,
     MeshTri1,
     MeshTri2,
     condense,
@@ -71,11 +72,11 @@ __all__ = ["FEMError", "ReferenceProblem", "FEMField", "Discrete", "build_mesh",
            "solve_discrete", "solve_reference"]
 
 KINDS = ("poisson", "stokes", "heat")
-DOMAINS = ("rectangle", "box", "disc", "annulus", "lshape", "interval", "mesh")
+DOMAINS = ("rectangle", "box", "disc", "ball", "annulus", "lshape", "interval", "mesh")
 ELEMENTS = {"line": {1: ElementLineP1, 2: ElementLineP2},
             "tri": {1: ElementTriP1, 2: ElementTriP2, 3: ElementTriP3, 4: ElementTriP4},
             "tet": {1: ElementTetP1, 2: ElementTetP2}}
-FAMILY = {MeshLine1: "line", MeshTri1: "tri", MeshTri2: "tri", MeshTet1: "tet"}
+FAMILY = {MeshLine1: "line", MeshTri1: "tri", MeshTri2: "tri", MeshTet1: "tet", MeshTet2: "tet"}
 DIRECT_MAX = 20_000  # SPD systems with more unknowns go to pyamg SA + CG
 AMG_TOL = 1e-11
 SAMPLE_MAX = 40_000
@@ -272,7 +273,7 @@ def domain_size(domain: dict) -> float:
     kind = domain["kind"]
     if kind in ("rectangle", "box", "interval"):
         return float(np.min(np.ptp(_bounds(domain), axis=1)))
-    if kind == "disc":
+    if kind in ("disc", "ball"):
         return float(domain["radius"])
     if kind == "annulus":
         return float(domain["outer"] - domain["inner"])
@@ -344,6 +345,14 @@ def _disc(domain, h):
     return replace(m, _boundaries={"outer": m.boundary_facets()})
 
 
+def _ball(domain, h):
+    c, radius = np.array(domain["center"], dtype=np.float64), float(domain["radius"])
+    nref = max(1, 3 + math.ceil(math.log2(radius / (8 * h)) - 1e-9))  # 4096 tets at h = R/8
+    m = MeshTet2.init_ball(nref)
+    m = replace(m, doflocs=c[:, None] + radius * m.doflocs)
+    return replace(m, _boundaries={"outer": m.boundary_facets()})
+
+
 def _annulus(domain, h):
     c = np.array(domain["center"], dtype=np.float64)
     r0, r1 = float(domain["inner"]), float(domain["outer"])
@@ -400,7 +409,7 @@ def _mesh_file(domain, h):
 
 
 _BUILDERS = {"rectangle": _rectangle, "box": _box, "interval": _interval, "disc": _disc,
-             "annulus": _annulus, "lshape": _lshape, "mesh": _mesh_file}
+             "ball": _ball, "annulus": _annulus, "lshape": _lshape, "mesh": _mesh_file}
 
 
 def _element(mesh, degree: int):
@@ -550,7 +559,7 @@ def _scalar_system(problem: ReferenceProblem, data: _Data, mesh, degree: int):
             if not isinstance(spec, list | tuple) or len(spec) != 2:
                 raise FEMError(f"robin data must be a pair [alpha, g], got {spec!r}")
             alpha = _fn(_sym(spec[0], data.dim), data.dim)
-            A = A + BilinearForm(lambda u, v, w: alpha(w.x) * u * v).assemble(fb)
+            A = A + BilinearForm(lambda u, v, w, a=alpha: a(w.x) * u * v).assemble(fb)
             spec = spec[1]
         b = b + _load(fb, _fn(_sym(spec, data.dim), data.dim))
     return basis, A, b, np.unique(np.concatenate(D)), x, problem.robin is not None
@@ -877,7 +886,8 @@ def _solve_auto(problem: ReferenceProblem) -> FEMField:
         elif problem.mesh_size is None:
             step, growth = (p, h / 2), 1.2 * 2 ** mesh.dim()
         growth *= 2 if auto_dt else 1
-        if done or step is None or time.perf_counter() - start + growth * cost > problem.time_budget:
+        over = time.perf_counter() - start + growth * cost > problem.time_budget
+        if done or step is None or over:
             break
         (p, h), dt = step, (dt / 2 if auto_dt else dt)
     field.info |= {"est_err": est, "target_error": problem.target_error,

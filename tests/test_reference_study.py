@@ -46,7 +46,8 @@ def test_fem_reference_measures_what_the_exact_field_measures(domain, tmp_path, 
         ref = m[f"ref_err_{region}_fem"]
         trusted = e_exact > 10 * ref          # not reference-limited
         diff = (e_fem - e_exact).abs()
-        assert (diff[trusted] <= 0.02 * e_exact[trusted]).all(), m[trusted & (diff > 0.02 * e_exact)]
+        bad = trusted & (diff > 0.02 * e_exact)
+        assert not bad.any(), m[bad]
         # where the two disagree, the reference's own estimate covers the difference
         assert (diff <= ref * 1.0001 + 1e-14).all()
         checked += int(trusted.sum())
