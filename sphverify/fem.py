@@ -1,23 +1,25 @@
 """Finite-element reference solutions with their own error estimate (scikit-fem).
 
 A :class:`ReferenceProblem` -- Poisson ``-lap u = f``, Stokes ``-lap u + grad p = f, div u = 0``
-(Taylor-Hood), or heat ``u_t = lap u + f`` (theta scheme) -- on a rectangle, box, disc, annulus,
-L-shape, interval or a mesh file is solved **twice**: with Lagrange degree ``p`` and ``p + 1`` on
-the same mesh, or (tetrahedra and intervals, which stop at P2) with degree ``p`` on meshes of
-size ``h`` and ``h/2``; a heat problem also halves ``dt`` for the second solve.
+(Taylor-Hood P_p / P_(p-1)) or heat ``u_t = lap u + f`` (theta scheme) -- on a rectangle, box,
+interval, disc, ball, annulus, L-shape or mesh file is solved **twice**: with Lagrange degree
+``p`` and ``p + 1`` on the same mesh, or, where no degree ``p + 1`` exists (tetrahedra and
+intervals stop at P2), with degree ``p`` on meshes of size ``h`` and ``h/2``; a heat problem
+also halves ``dt`` for the second solve.
 
-* The **second (better) solution is reported** (values, gradients, ...).
-* ``ref_err(x, q)`` is the pointwise difference of the two solutions. It estimates the error of
-  the *first* one (e_1 = u_1 - u, and u_1 - u_2 = e_1 - e_2 ~ e_1 since e_2 << e_1), so for the
-  reported solution it is a conservative bound: an over-estimate by about the ratio e_1/e_2.
+* The **second (better) solution is reported**: values, gradients, Laplacian.
+* ``ref_err(x, q)`` is the pointwise difference of the two solutions. With e_i = u_i - u,
+  ``u_1 - u_2 = e_1 - e_2 ~ e_1`` when ``|e_2| << |e_1|``: it estimates the error of the *first*
+  solution, and so over-estimates that of the reported one by about ``e_1 / e_2`` (h, or 2^p):
+  conservative on purpose.
 
-Degree and mesh size (and ``dt``) are raised until the largest estimate of value and gradient
-over sample points (the quadrature points of all elements and boundary facets, at most 4e4 of
-each) is below ``target_error``, or the next solve would overrun ``time_budget``; then
-``info["reference_limited"] = True``. Geometry: the disc and annulus are isoparametric P2
-(MeshTri2) meshes, so curved walls do not cap the order (``shared/notes/skfem.md`` §2b). Sizes
-and solvers follow the notes §4: pyamg smoothed aggregation + CG for large SPD systems, SuperLU
-for the rest.
+Degree, then mesh size (and ``dt``), are raised until the largest estimate of value and gradient
+at sample points (quadrature points of the elements and boundary facets) is below
+``target_error``, or the predicted cost of the next pair overruns ``time_budget``; then
+``info["reference_limited"] = True``. The disc, annulus and ball are isoparametric P2 meshes
+(MeshTri2, MeshTet2): curved walls do not cap the order (``shared/notes/skfem.md`` §2b). SPD
+systems above 2e4 unknowns use CG with a pyamg smoothed-aggregation preconditioner (notes §4),
+the rest SuperLU.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from scipy.sparse.linalg import cg, splu, spsolve
 from skfem import (
     Basis,
     BilinearForm,
+    CellBasis,
     ElementLineP1,
     ElementLineP2,
     ElementTetP1,
@@ -109,10 +112,10 @@ class ReferenceProblem:
         ``{"kind": "rectangle", "bounds": [[x0, x1], [y0, y1]]}``, ``"box"`` (3 bounds),
         ``"interval"`` (``"bounds": [a, b]``), ``{"kind": "disc", "center": [cx, cy],
         "radius": R}``, ``{"kind": "annulus", "center": .., "inner": r0, "outer": r1}``,
-        ``{"kind": "lshape"}`` ([-1, 1]^2 minus [0, 1] x [-1, 0]) or ``{"kind": "mesh",
-        "file": path}`` (meshio; gmsh physical groups become boundary tags). Tags: rectangle
-        and box ``left right bottom top (front back)``, interval ``left right``, disc ``outer``,
-        annulus ``inner outer``.
+        ``{"kind": "ball", "center": [..], "radius": R}``, ``{"kind": "lshape"}`` ([-1, 1]^2
+        minus [0, 1] x [-1, 0]) or ``{"kind": "mesh", "file": path}`` (meshio; gmsh physical
+        groups become boundary tags). Tags: rectangle and box ``left right bottom top (front
+        back)``, interval ``left right``, disc and ball ``outer``, annulus ``inner outer``.
     f : str or list of str, optional
         Source (a list for Stokes). Default: from ``exact`` (``-lap u``; Stokes ``-lap u +
         grad p``), else 0. Heat: default 0.
@@ -285,9 +288,12 @@ def domain_size(domain: dict) -> float:
 def build_mesh(domain: dict, h: float | None = None):
     """Mesh of a domain with its boundary tags, element size about ``h``.
 
-    Default ``h`` is ``domain_size / 8``. The disc (``MeshTri2.init_circle`` scaled) and the
-    annulus (a polar mesh) are isoparametric P2 meshes with boundary edge midpoints on the
-    circles. A mesh file is refined uniformly ``ceil(log2(h_file / h))`` times.
+    Default ``h`` is ``domain_size / 8``; rectangle, box, interval and L-shape are structured
+    with cells of side ``h`` or less. The disc (``MeshTri2.init_circle``), ball
+    (``MeshTet2.init_ball``) and annulus (a polar mesh) are isoparametric P2 meshes with the
+    boundary edge nodes on the circles / sphere. A mesh file is refined uniformly
+    ``ceil(log2(h_file / h))`` times (h_file: its longest edge); a refined curved (triangle6)
+    file mesh keeps straight new edges.
 
     Raises
     ------
@@ -295,14 +301,11 @@ def build_mesh(domain: dict, h: float | None = None):
         Bad domain data, or a mesh file that meshio cannot read, that is not a simplex mesh, or
         that has no boundary facets.
     """
-    h = float(h) if h is not None else domain_size(domain) / 8.0
+    if domain.get("kind") not in _BUILDERS:
+        raise FEMError(f"unknown domain kind {domain.get('kind')!r}; valid: {', '.join(DOMAINS)}")
     try:
-        build = _BUILDERS[domain["kind"]]
-    except KeyError:
-        raise FEMError(f"unknown domain kind {domain.get('kind')!r}; valid: "
-                       f"{', '.join(DOMAINS)}") from None
-    try:
-        return build(domain, h)
+        h = float(h) if h is not None else domain_size(domain) / 8.0
+        return _BUILDERS[domain["kind"]](domain, h)
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, FEMError):
             raise
@@ -456,8 +459,8 @@ def _conditions(mesh, specs: dict) -> list[tuple[str, np.ndarray, object]]:
     if rest:
         named.append((rest[0][0], left, rest[0][1]))
     elif left.size:
-        raise FEMError(f"{left.size} boundary facets have no condition (tags given: "
-                       f"{sorted(set(tags))}); add '*' or a plain string for the rest")
+        raise FEMError(f"{left.size} boundary facets have no condition (mesh tags: "
+                       f"{', '.join(sorted(tags)) or 'none'}); add '*' or a plain one for the rest")
     return [c for c in named if len(c[1])]
 
 
@@ -469,7 +472,7 @@ def _conditions(mesh, specs: dict) -> list[tuple[str, np.ndarray, object]]:
 class Discrete:
     """A finite-element function: a scalar basis and one dof vector per component (ncomp, N)."""
 
-    basis: object
+    basis: CellBasis
     dofs: np.ndarray
 
 
@@ -523,13 +526,16 @@ def _solve_spd(A, b, D, x) -> np.ndarray:
     AMG_TOL, falling back to SuperLU if that is missed by 100x.
 
     Strength threshold 0.1: with pyamg's default 0 the P3/P4 aggregates grow so large that CG
-    stalls (measured: P4, h = 1/64, 500 iterations to 1e-7; with 0.1: 39 to 5e-12). scipy's CG,
-    not pyamg's: pyamg's drifts upwards when asked for a residual below its roundoff floor
-    (measured 1.3e-12, then 1e-9, P4 on the curved disc, 1.3e5 dofs)."""
+    stalls (measured: P4, h = 1/64, 500 iterations to 1e-7; with 0.1: 39 to 5e-12). Prolongation
+    smoother weighted by Gershgorin ("local"): 2-4x cheaper setup than the default spectral
+    radius estimate, same iterations within 10 %. scipy's CG, not pyamg's: pyamg's drifts upwards
+    when asked for a residual below its roundoff floor (measured 1.3e-12, then 1e-9, P4 on the
+    curved disc, 1.3e5 dofs)."""
     AII, bI, x, I = condense(A, b, x=x, D=D)
     if len(I) > DIRECT_MAX:
         AII = AII.tocsr()
-        ml = pyamg.smoothed_aggregation_solver(AII, strength=("symmetric", {"theta": 0.1}))
+        ml = pyamg.smoothed_aggregation_solver(AII, strength=("symmetric", {"theta": 0.1}),
+                                               smooth=("jacobi", {"weighting": "local"}))
         x[I] = cg(AII, bI, rtol=AMG_TOL, maxiter=500, M=ml.aspreconditioner())[0]
         if np.linalg.norm(bI - AII @ x[I]) <= 100 * AMG_TOL * np.linalg.norm(bI):
             return x
@@ -648,7 +654,14 @@ def solve_discrete(problem: ReferenceProblem, mesh, degree: int, dt: float | Non
     """
     data = data or _Data.build(problem, mesh.dim())
     FEMField.solves += 1
-    return _SOLVERS[problem.kind](problem, data, mesh, degree, dt or problem.dt)
+    return _SOLVERS[problem.kind](problem, data, mesh, degree, dt or _first_dt(problem))
+
+
+def _first_dt(problem: ReferenceProblem) -> float | None:
+    """The time step of the first solve: the given dt, else time / 16 (heat only)."""
+    if problem.kind != "heat":
+        return None
+    return problem.dt or problem.time / 16
 
 
 # ---------------------------------------------------------------------------------------------
@@ -667,15 +680,17 @@ class FEMField:
       gradient, O(h^(p-1)) for Taylor-Hood P_p/P_(p-1), far larger than the velocity error; its
       ``ref_err`` is the difference of the two levels. ``divergence`` returns the exact 0;
       ``ref_err(x, "divergence")`` is ``|div u_h|`` of the reported solution.
-    * Heat: ``laplacian = u_t - f`` with the BDF2 ``u_t`` at the final time.
+    * Heat: ``laplacian = u_t - f`` with the BDF2 ``u_t`` at the final time (error O(dt^2) plus
+      the spatial error of u_t); its ``ref_err`` is the difference of the two levels.
 
-    ``n_outside_last`` counts the points of the last call that were outside a mesh and were
+    ``info`` describes the reported solution. ``n_outside_last`` counts the points of the last
+    call that were outside a mesh (the largest count over the meshes that call used) and were
     extrapolated from the nearest element. Evaluation matrices are cached per point array
     (keyed by a hash of its bytes), so repeated calls on the same particles cost mat-vecs.
     """
 
     solves: int = 0  # class-level: number of discrete solves done (cache hits do none)
-    MAX_CACHED = 8
+    MAX_CACHED = 12  # entries; at 1e6 points a P4 value+gradient entry is about 0.5 GB
 
     def __init__(self, kind: str, dim: int, levels: tuple[dict, dict], f: list | None = None,
                  info: dict | None = None):
@@ -684,14 +699,20 @@ class FEMField:
         self.n_components = levels[0]["u"].dofs.shape[0]
         self.is_vector = kind == "stokes"
         self.n_outside_last = 0
-        self._cache: OrderedDict = OrderedDict()
-        self._geometry: dict = {}
-        self.pressure = (FEMField("pressure", dim, tuple({"u": lv["p"]} for lv in levels))
-                         if kind == "stokes" else None)
+        self._cache: OrderedDict = OrderedDict()  # point locations and evaluation matrices
+        self._geometry: dict = {}  # pointeval.Geometry per mesh
+        self.pressure = (self._sharing(FEMField("pressure", dim, tuple(
+            {"u": lv["p"]} for lv in levels))) if kind == "stokes" else None)
+
+    def _sharing(self, other: FEMField) -> FEMField:
+        """``other`` with this field's caches (same meshes and bases)."""
+        other._cache, other._geometry = self._cache, self._geometry
+        return other
 
     def coarse(self) -> FEMField:
         """The first (error-estimating) solution as a FEMField; its ref_err is the same."""
-        return FEMField(self.kind, self.dim, self.levels[::-1], self._f, dict(self.info))
+        return self._sharing(FEMField(self.kind, self.dim, self.levels[::-1], self._f,
+                                      dict(self.info)))
 
     # -- evaluation ---------------------------------------------------------------------------
     def _points(self, x) -> tuple[np.ndarray, tuple]:
@@ -777,7 +798,8 @@ class FEMField:
                 d = self._eval(0, "u", x, counts)[i] - self._eval(1, "u", x, counts)[i]
                 return np.linalg.norm(d.reshape(len(d), -1), axis=1)
             if quantity == "divergence":
-                self.divergence(x)
+                if not self.is_vector:
+                    raise FEMError(f"divergence needs a vector field, this is a {self.kind} field")
                 return np.abs(np.trace(self._eval(0, "u", x, counts)[1], axis1=1, axis2=2))
             if quantity == "laplacian":
                 if self.kind == "poisson":
@@ -869,7 +891,7 @@ def _solve_auto(problem: ReferenceProblem) -> FEMField:
     h = problem.mesh_size or domain_size(problem.domain) / 8.0
     p = problem.degree or 2
     auto_dt = problem.kind == "heat" and problem.dt is None
-    dt = problem.time / 16 if auto_dt else problem.dt
+    dt = _first_dt(problem)
     data = None
     while True:
         t0 = time.perf_counter()

@@ -273,6 +273,8 @@ def locate(mesh, x: np.ndarray, geometry: Geometry | None = None) -> Location:
     x = np.ascontiguousarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != mesh.dim():
         raise ValueError(f"points must have shape (n, {mesh.dim()}), got {x.shape}")
+    if not np.isfinite(x).all():
+        raise ValueError("points must be finite")
     geo = geometry or Geometry(mesh)
     cells, score = geo.grid.find(x)
     X = np.full((mesh.dim(), len(x)), np.nan)
@@ -344,19 +346,15 @@ def eval_matrices(basis, loc: Location) -> tuple[csr_matrix, list[csr_matrix]]:
     mapping = basis.mapping if mesh.affine else MappingIsoparametric(mesh, mesh.elem(),
                                                                      mesh.bndelem)
     mapping = _FixedInvDF(mapping, X, loc.cells)
-    phi = np.empty((nb, n))
-    dphi = np.empty((dim, nb, n))
-    for j in range(nb):
-        field = basis.elem.gbasis(mapping, X, j, tind=loc.cells)[0]
-        phi[j] = np.asarray(field)[:, 0]
-        dphi[:, j] = field.grad[:, :, 0]
+    fields = [basis.elem.gbasis(mapping, X, j, tind=loc.cells)[0] for j in range(nb)]
     indices = basis.element_dofs[:, loc.cells].T.ravel()
     indptr = np.arange(0, n * nb + 1, nb)
 
-    def matrix(data):
-        return csr_matrix((data.T.ravel(), indices, indptr), shape=(n, basis.N))
+    def matrix(columns):  # nb arrays (n, 1): row i holds phi_j(x_i), j = 0..nb-1
+        return csr_matrix((np.hstack(columns).ravel(), indices, indptr), shape=(n, basis.N))
 
-    return matrix(phi), [matrix(dphi[k]) for k in range(dim)]
+    return (matrix([np.asarray(f) for f in fields]),
+            [matrix([f.grad[k] for f in fields]) for k in range(dim)])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.ticker import NullFormatter  # noqa: E402
 
 __all__ = ["write_report", "headline", "markdown"]
 
@@ -142,6 +143,7 @@ def _figures(results: pd.DataFrame, folder: Path) -> list[str]:
                 for p in (1, 2):
                     _slope_triangle(ax, c.abscissa.min() * 2.0 * p, y / 4, p)
             ax.set_title(f"{op}/{var}", fontsize=8)
+            ax.xaxis.set_minor_formatter(NullFormatter())
             ax.tick_params(labelsize=6)
             ax.grid(True, which="both", lw=0.3)
         for ax in list(axes.flat)[len(panels):]:

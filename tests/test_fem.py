@@ -39,9 +39,10 @@ def l2_errors(level: dict, exact: AnalyticField) -> tuple[float, float]:
     return tuple(float(np.sqrt(Functional(e).assemble(basis, u=uh))) for e in (e_value, e_grad))
 
 
-def rates(domain: dict, exact: str, sizes: list[float], degree: int = 2) -> np.ndarray:
+def rates(domain: dict, exact: str, sizes: list[float], degree: int = 2,
+          dirichlet: str | None = None) -> np.ndarray:
     """Fitted orders (value, gradient) of the L2 errors over the meshes."""
-    problem = ReferenceProblem("poisson", domain, exact=exact)
+    problem = ReferenceProblem("poisson", domain, exact=exact, dirichlet=dirichlet)
     h, err = [], []
     for size in sizes:
         mesh = fem.build_mesh(domain, size)
@@ -70,7 +71,8 @@ def test_p2_rates_box():
 
 
 def test_p2_rates_curved_disc_are_not_capped_by_the_geometry():
-    value, gradient = rates(DISC, "cos(pi*(x**2+y**2)/2)", [0.4, 0.2, 0.1])
+    """u = 0 is imposed at the wall nodes: on a polygon that misplaces the wall by O(h^2)."""
+    value, gradient = rates(DISC, "cos(pi*(x**2+y**2)/2)", [0.4, 0.2, 0.1], dirichlet="0")
     assert abs(value - 3) < 0.1 and abs(gradient - 2) < 0.1
 
 
