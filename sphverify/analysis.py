@@ -154,7 +154,8 @@ def richardson(h, f, fs: float = 1.25, tol: float = 1e-12, maxiter: int = 200):
     return p, float(f_ext), float(gci12), float(gci23), float(gci23 / (r21**p * gci12))
 
 
-def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFit:
+def classify(h, err, rel, ref_err, rules: VerdictRules | None = None,
+             fixed_h: bool = False) -> OrderFit:
     """Fit the order of one case and give its verdict (rules in ``docs/verdicts.md``).
 
     Levels with non-finite ``err`` are dropped first. Then: ``no-data`` (< 2 levels);
@@ -164,9 +165,10 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFi
     (``|p| < zero_order``): ``saturated`` if the error first fell by the factor ``drop``
     (coarsest over smallest) and then flattened (the fixed-ratio discretisation floor of
     Quinlan et al. 2006, IJNME 66, 2064), or sits below ``floor_rel`` of the field from the
-    start; ``floor`` = finest error, order nan; otherwise ``inconsistent`` (the error stays O(1)
-    relative to the field); mildly growing (``p <= -zero_order``): ``divergent`` if the last
-    pairwise order is ``< -zero_order``, else ``not-asymptotic``; positive (``p >= zero_order``):
+    start, or the path holds h fixed (eps -> 0 at fixed h converges to the continuous operator,
+    whose smoothing error at that h is the floor); ``floor`` = finest error, order nan;
+    otherwise ``inconsistent`` (the error stays O(1) relative to the field); mildly growing
+    (``p <= -zero_order``): ``divergent`` if the last pairwise order is ``< -zero_order``, else ``not-asymptotic``; positive (``p >= zero_order``):
     ``not-asymptotic`` if the pairwise orders inside the window spread by more than
     ``spread``, else ``consistent``. A non-finite fit, or one from only two levels (a single
     pairwise order shows no trend), is ``not-asymptotic``.
@@ -207,7 +209,7 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None) -> OrderFi
     if p <= rules.divergent_order:
         return fit("divergent")
     if abs(p) < rules.zero_order:
-        if err[0] >= rules.drop * err.min() or rel[-1] < rules.floor_rel:
+        if fixed_h or err[0] >= rules.drop * err.min() or rel[-1] < rules.floor_rel:
             return OrderFit("saturated", np.nan, np.nan, pairwise, float(err[-1]), n)
         return fit("inconsistent")
     if p < 0:
@@ -240,7 +242,8 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
                 err = ok[f"err_{norm}_{region}"].to_numpy(float)
                 rel = ok[f"rel_{norm}_{region}"].to_numpy(float)
                 ref = ok.get(f"ref_err_{region}", ok["ref_err"])
-                fit = classify(ok["abscissa"], err, rel, ref, rules)
+                fit = classify(ok["abscissa"], err, rel, ref, rules,
+                               fixed_h=key[GROUP_KEYS.index("path")] == "fixed-h")
                 last = np.flatnonzero(np.isfinite(err))
                 i = last[-1] if last.size else None
                 rows.append((*key, region, norm, fit.order, fit.order_stderr, fit.verdict,

@@ -62,8 +62,8 @@ def _run(scene_names: list[str], out: str, executor: str, figures: bool, expecte
         if (Path(out) / "vtu").exists():
             shutil.rmtree(Path(out) / "vtu")
         staging.rename(Path(out) / "vtu")
-    for (scene, kernel, path), table in report.headline(study.orders).items():
-        print(f"\n{scene} — {kernel}, {path}\n{table.to_markdown()}")
+    for (scene, kernel, path, level), table in report.headline(study.orders).items():
+        print(f"\n{scene} — {kernel}, {path}, {level}\n{table.to_markdown()}")
     bad = (study.results.status != "ok").sum()
     print(f"\nwrote {out}/report.md ({len(study.results)} rows, {bad} not ok)")
     return 0

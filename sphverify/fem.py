@@ -15,7 +15,8 @@ also halves ``dt`` for the second solve.
 
 Degree, then mesh size (and ``dt``), are raised until the largest estimate of value and gradient
 at sample points (quadrature points of the elements and boundary facets) is below
-``target_error``, or the predicted cost of the next pair overruns ``time_budget``; then
+``target_error``, or the next pair would exceed ``max_dofs`` unknowns (a count, not a clock,
+so the same problem gets the same reference on every machine); then
 ``info["reference_limited"] = True``. The disc, annulus and ball are isoparametric P2 meshes
 (MeshTri2, MeshTet2): curved walls do not cap the order (``shared/notes/skfem.md`` §2b). SPD
 systems above 2e4 unknowns use CG with a pyamg smoothed-aggregation preconditioner (notes §4),
@@ -140,8 +141,9 @@ class ReferenceProblem:
         Mesh size ``h`` of the first solve; None: automatic from 1/8 of the domain size.
     target_error : float
         The estimated max error of value and gradient to reach.
-    time_budget : float
-        Seconds; no further refinement whose predicted cost overruns it.
+    max_dofs : int
+        No further refinement whose solve would have more unknowns (deterministic, unlike a
+        time budget).
     """
 
     kind: str
@@ -161,7 +163,7 @@ class ReferenceProblem:
     degree: int | None = None
     mesh_size: float | None = None
     target_error: float = 1e-6
-    time_budget: float = 20.0
+    max_dofs: int = 400_000
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -180,7 +182,7 @@ class ReferenceProblem:
         for name in ("mesh_size", "dt"):
             if getattr(self, name) is not None and not _positive(getattr(self, name)):
                 raise FEMError(f"{name} must be positive or None, got {getattr(self, name)!r}")
-        for name in ("target_error", "time_budget"):
+        for name in ("target_error", "max_dofs"):
             if not _positive(getattr(self, name)):
                 raise FEMError(f"{name} must be positive, got {getattr(self, name)!r}")
 
@@ -886,7 +888,7 @@ def _solve_pair(problem, data, mesh, h, p, dt) -> FEMField:
 
 def _solve_auto(problem: ReferenceProblem) -> FEMField:
     """Solve pairs, raising the degree (up to the largest element) then halving h (and dt),
-    until the estimate meets target_error or the predicted next cost overruns time_budget."""
+    until the estimate meets target_error or the next pair would exceed max_dofs unknowns."""
     start = time.perf_counter()
     h = problem.mesh_size or domain_size(problem.domain) / 8.0
     p = problem.degree or 2
@@ -904,11 +906,10 @@ def _solve_auto(problem: ReferenceProblem) -> FEMField:
         done = max(est["value"], est["gradient"]) <= problem.target_error
         step, growth = None, 1.0
         if problem.degree is None and p + 2 <= _max_degree(mesh):
-            step, growth = (p + 1, h), 2.5
+            step, growth = (p + 1, h), ((p + 3) / (p + 2)) ** mesh.dim()
         elif problem.mesh_size is None:
-            step, growth = (p, h / 2), 1.2 * 2 ** mesh.dim()
-        growth *= 2 if auto_dt else 1
-        over = time.perf_counter() - start + growth * cost > problem.time_budget
+            step, growth = (p, h / 2), 2.0 ** mesh.dim()
+        over = growth * field.info["n_dofs"] > problem.max_dofs
         if done or step is None or over:
             break
         (p, h), dt = step, (dt / 2 if auto_dt else dt)

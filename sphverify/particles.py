@@ -100,3 +100,20 @@ def fill(domain, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
     x = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
     x = x[domain.contains(x)]
     return ParticleSet(x, np.full(len(x), eps ** len(lo)), (eps,) * len(lo))
+
+
+def quadrature(box: Box, spacing: float, order: int = 3) -> ParticleSet:
+    """Gauss-Legendre nodes and weights of ``order`` points per axis in each cell of a grid of
+    ~``spacing`` aligned with the box: the sources of the continuous formulation (the integral
+    of the seed's "continuous SPH", evaluated by quadrature). Cells end exactly at the walls,
+    so an integrand cut at a wall is integrated without a kink inside a cell."""
+    counts, dx = _cells(box, spacing)
+    g, gw = np.polynomial.legendre.leggauss(order)
+    axes, weights = [], []
+    for k in range(box.dim):
+        left = box.lo[k] + np.arange(counts[k]) * dx[k]
+        axes.append((left[:, None] + 0.5 * dx[k] * (g + 1.0)).ravel())
+        weights.append(np.tile(0.5 * dx[k] * gw, counts[k]))
+    x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+    w = np.prod(np.stack([a.ravel() for a in np.meshgrid(*weights, indexing="ij")]), axis=0)
+    return ParticleSet(x, w, tuple(dx))

@@ -37,6 +37,7 @@ __all__ = ["Geometry", "Location", "locate", "eval_matrices", "bench", "write_pa
 TOL = 1e-12  # inside test: smallest barycentric coordinate >= -TOL (reference coordinates)
 N_CANDIDATES = 16  # fallback: elements with the nearest centroids tried per point
 NEWTON_ITERATIONS = 30
+NEWTON_TOL = 1e-10  # last step in reference coordinates; the next would be ~1e-20 (quadratic)
 
 
 @dataclass(frozen=True)
@@ -74,8 +75,8 @@ def _cell_range(lo, hi, origin, inv_width, shape, d):
     a = np.zeros(3, np.int64)
     b = np.zeros(3, np.int64)
     for ax in range(d):
-        a[ax] = min(max(int((lo[ax] - origin[ax]) * inv_width[ax]), 0), shape[ax] - 1)
-        b[ax] = min(max(int((hi[ax] - origin[ax]) * inv_width[ax]), 0), shape[ax] - 1)
+        a[ax] = int(min(max((lo[ax] - origin[ax]) * inv_width[ax], 0.0), shape[ax] - 1))
+        b[ax] = int(min(max((hi[ax] - origin[ax]) * inv_width[ax], 0.0), shape[ax] - 1))
     return a, b
 
 
@@ -110,17 +111,16 @@ def _grid_locate(x, start, items, origin, inv_width, shape, inv_a, v0, tol):
     """Per point: the candidate element with the largest smallest barycentric coordinate.
 
     ``lambda_1..d = inv_a[k] @ (x - v0[k])``, ``lambda_0 = 1 - sum``; the search stops at the first
-    element with ``min(lambda) >= -tol``. Returns (cell or -1 when the grid cell is empty, score).
+    element with ``min(lambda) >= -tol``. Returns the cells, -1 where the grid cell is empty.
     """
     n, d = x.shape
     cells = np.full(n, -1, np.int64)
-    score = np.full(n, -np.inf)
     for i in numba.prange(n):
         c = 0
         for ax in range(3):
             g = 0
             if ax < d:
-                g = min(max(int((x[i, ax] - origin[ax]) * inv_width[ax]), 0), shape[ax] - 1)
+                g = int(min(max((x[i, ax] - origin[ax]) * inv_width[ax], 0.0), shape[ax] - 1))
             c = c * shape[ax] + g
         best = -np.inf
         for j in range(start[c], start[c + 1]):
@@ -139,15 +139,14 @@ def _grid_locate(x, start, items, origin, inv_width, shape, inv_a, v0, tol):
                 cells[i] = k
                 if best >= -tol:
                     break
-        score[i] = best
-    return cells, score
+    return cells
 
 
 class _Grid:
     """The straight-simplex geometry of a mesh binned into a uniform grid (about one element per
-    grid cell). Curved elements get their box padded by their largest edge bulge
-    ``|m - (a + b)/2|`` (a quadratic edge lies in the triangle of its ends and its Bezier control
-    point ``2 m - (a + b)/2``)."""
+    grid cell). Curved elements get their vertex box padded by twice their largest edge bulge
+    ``|m - (a + b)/2|``: a quadratic edge lies in the triangle of its ends and its Bezier control
+    point ``2 m - (a + b)/2``, which is that far from the chord."""
 
     def __init__(self, mesh, bulge: np.ndarray):
         vert = mesh.p[:, mesh.t]  # (d, d+1, nel): vertices only (t holds vertex indices)
@@ -155,7 +154,7 @@ class _Grid:
         self.v0 = np.ascontiguousarray(vert[:, 0].T)
         self.a = np.transpose(vert[:, 1:] - vert[:, :1], (2, 0, 1))  # (nel, d, d): x = v0 + a X
         self.inv_a = np.ascontiguousarray(np.linalg.inv(self.a))
-        lo, hi = vert.min(axis=1).T - bulge[:, None], vert.max(axis=1).T + bulge[:, None]
+        lo, hi = vert.min(axis=1).T - 2 * bulge[:, None], vert.max(axis=1).T + 2 * bulge[:, None]
         self.origin = np.zeros(3)
         self.origin[:d] = lo.min(axis=0)
         extent = np.maximum(hi.max(axis=0) - lo.min(axis=0), 1e-300)
@@ -211,7 +210,7 @@ class Geometry:
     def __init__(self, mesh):
         self.mesh = mesh
         bulge = _bulge(mesh)
-        self.curved = bulge > 1e-12 * np.sqrt(np.prod(np.ptp(mesh.p, axis=1)))
+        self.curved = bulge > 1e-12 * np.ptp(mesh.p, axis=1).max()
         self.grid = _Grid(mesh, bulge)
 
     def _mapping(self):
@@ -249,7 +248,7 @@ class Geometry:
                 dX[:, ok] = np.linalg.solve(J[ok], res[:, ok].T[:, :, None])[:, :, 0].T
                 X[:, active] += dX
                 step = np.abs(dX).max(axis=0)
-                active = active[step > 1e-14]  # converged, or NaN (failed, stays NaN)
+                active = active[step > NEWTON_TOL]  # done: converged, or NaN (failed, stays NaN)
             X[:, active] = np.nan  # not converged
         return X
 
@@ -260,7 +259,7 @@ def locate(mesh, x: np.ndarray, geometry: Geometry | None = None) -> Location:
     Parameters
     ----------
     mesh : skfem.Mesh
-        A simplex mesh: MeshLine1, MeshTri1, MeshTet1, or the isoparametric MeshTri2.
+        A simplex mesh: MeshLine1, MeshTri1, MeshTet1, or the isoparametric MeshTri2, MeshTet2.
     x : ndarray, shape (n, dim)
     geometry : optional
         A prebuilt ``Geometry(mesh)`` to reuse its grid for several point sets.
@@ -276,7 +275,7 @@ def locate(mesh, x: np.ndarray, geometry: Geometry | None = None) -> Location:
     if not np.isfinite(x).all():
         raise ValueError("points must be finite")
     geo = geometry or Geometry(mesh)
-    cells, score = geo.grid.find(x)
+    cells = geo.grid.find(x)
     X = np.full((mesh.dim(), len(x)), np.nan)
     hit = cells >= 0
     X[:, hit] = geo.invert(x[hit], cells[hit])

@@ -27,7 +27,7 @@ import skfem
 
 __all__ = ["SCHEMA", "DEFAULT_DIR", "cache_key", "store", "load", "cache_list", "cache_clear"]
 
-SCHEMA = 1  # bump when the stored layout or the meaning of a solve changes
+SCHEMA = 3  # bump when the stored layout or the meaning of a solve changes
 DEFAULT_DIR = Path(__file__).resolve().parent.parent / "reference" / "cache"
 _SUFFIXES = (".json", ".npz", ".vtu")
 

@@ -37,14 +37,15 @@ def _fmt_order(row, short: bool = False) -> str:
     return f"{row.order:+.2f} {row.verdict}{pred}"
 
 
-def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str], pd.DataFrame]:
-    """Per (scene, kernel, path): rows treatment, columns operator/variant.
+def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str, str], pd.DataFrame]:
+    """Per (scene, kernel, path, level): rows treatment, columns operator/variant.
 
     Each cell holds the boundary-band L-infinity order and verdict, with the interior order
     beside it (its verdict too unless consistent); on a periodic domain the interior alone.
     """
     tables = {}
-    for key, g in orders[orders.norm == "linf"].groupby(["scene", "kernel", "path"], sort=True):
+    keys = ["scene", "kernel", "path", "level"]
+    for key, g in orders[orders.norm == "linf"].groupby(keys, sort=True):
         cells = {}
         for (treatment, op, var), c in g.groupby(["treatment", "operator", "variant"]):
             by = {r.region: r for r in c.itertuples()}
@@ -98,8 +99,8 @@ def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str]) ->
              "`pred` is the expected order from `reference/expected.toml` where one is given. "
              "Orders are least-squares slopes of ln(error) against ln(h) (ln(eps) on a fixed-h "
              "path) over the finest three levels; verdict rules: `docs/verdicts.md`.", ""]
-    for (scene, kernel, path), table in headline(orders).items():
-        lines += [f"## {scene} — {kernel}, path {path}", "", table.to_markdown(), ""]
+    for (scene, kernel, path, level), table in headline(orders).items():
+        lines += [f"## {scene} — {kernel}, path {path}, {level}", "", table.to_markdown(), ""]
     worst = orders[orders.verdict.isin(["not-asymptotic", "reference-limited", "no-data"])]
     if len(worst):
         lines += ["## Cases whose order is not to be trusted", "",
@@ -124,7 +125,8 @@ def _figures(results: pd.DataFrame, folder: Path) -> list[str]:
     """One figure per (scene, kernel, path): a panel per operator/variant, a colour per treatment,
     band L-infinity solid, interior dashed, slope triangles 1 and 2 at the fine end."""
     names = []
-    for (scene, kernel, path), g in results.groupby(["scene", "kernel", "path"], sort=True):
+    for (scene, kernel, path, level), g in results.groupby(["scene", "kernel", "path", "level"],
+                                                           sort=True):
         panels = sorted(g.groupby(["operator", "variant"]).groups)
         cols = min(4, len(panels))
         rows = math.ceil(len(panels) / cols)
@@ -149,10 +151,11 @@ def _figures(results: pd.DataFrame, folder: Path) -> list[str]:
         for ax in list(axes.flat)[len(panels):]:
             ax.axis("off")
         axes[0, 0].legend(fontsize=6)
-        fig.suptitle(f"{scene}, {kernel}, {path}: L-inf error vs "
+        fig.suptitle(f"{scene}, {kernel}, {path}, {level}: L-inf error vs "
                      f"{'eps' if path == 'fixed-h' else 'h'} (band solid, interior dashed)",
                      fontsize=9)
-        stem = f"{scene}_{kernel}_{path}".replace("/", "-").replace("=", "").replace("^", "")
+        stem = f"{scene}_{kernel}_{path}_{level}".replace("/", "-").replace("=", "").replace(
+            "^", "")
         name = f"figures/{stem}.png"
         fig.tight_layout()
         fig.savefig(folder / name, dpi=72)

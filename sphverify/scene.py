@@ -63,6 +63,8 @@ class Scene:
     path: str
     operators: tuple[tuple[str, str], ...]
     treatments: tuple[str, ...]
+    formulations: tuple[str, ...] = ("discrete",)
+    quadrature: int = 16
     lattice: str = "cartesian"
     jitter: float = 0.0
     seed: int = 0
@@ -177,7 +179,7 @@ def _domain(t: dict, dim: int, base: Path) -> dict:
 
 FEM_KEYS = {"f", "dirichlet", "neumann", "robin", "exact", "velocity", "exact_velocity",
             "exact_pressure", "initial", "time", "dt", "theta", "degree", "mesh_size",
-            "target_error", "time_budget"}
+            "target_error", "max_dofs"}
 
 
 def fem_domain(domain: dict) -> dict:
@@ -373,7 +375,25 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                   f"h = {lv.h:g}, eps = {lv.eps:g} needs ~{n:.2g} particles and ~{pairs:.2g} "
                   f"neighbour pairs (limits {MAX_PARTICLES:.0e}, {MAX_PAIRS:.0e}); coarsen it")
     study = data["study"]
-    _check_keys(study, {"operators", "treatments"}, "study")
+    _check_keys(study, {"operators", "treatments", "levels", "quadrature"}, "study")
+    formulations = _get(study, "levels", list, "study", ["discrete"])
+    for i, lv in enumerate(formulations):
+        if lv not in ("discrete", "continuous"):
+            _fail(f"study.levels[{i}]", f"unknown level {lv!r} (valid: discrete, continuous)")
+    quad = _get(study, "quadrature", int, "study", 16)
+    if quad < 2:
+        _fail("study.quadrature", f"quadrature nodes spacing h/{quad}: give at least 2")
+    if "continuous" in formulations and not box:
+        _fail("study.levels", "the continuous formulation is evaluated by Gauss quadrature on "
+                              "box domains only (interval, rectangle, box)")
+    if "continuous" in formulations:   # 5 and 3 Gauss points per cell and axis, h/quad cells
+        for lv in levels:
+            n_nodes = volume * (5 * quad / lv.h) ** dim
+            pairs = volume / lv.eps**dim * ball * (support * quad) ** dim * (5**dim + 3**dim)
+            if n_nodes > MAX_PARTICLES * 4 or pairs > MAX_PAIRS:
+                _fail("study.quadrature", f"the continuous level at h = {lv.h:g} needs "
+                                          f"~{pairs:.2g} pairs (limit {MAX_PAIRS:.0e}): "
+                                          "lower quadrature or coarsen h")
     has_u = "u" in fld or fld["kind"] in FIELD_KINDS[1:]
     has_v = "v" in fld or fld["kind"] == "stokes"
     ops = _operators(_get(study, "operators", list, "study"), has_u, has_v)
@@ -397,7 +417,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         _fail("study", "name at least one operator and one treatment")
     return Scene(name=name, dim=dim, domain=domain, field=fld, kernels=tuple(kernels),
                  levels=tuple(levels), path=path, operators=tuple(ops),
-                 treatments=tuple(treatments), lattice=lattice, jitter=jitter, seed=seed,
+                 treatments=tuple(treatments), formulations=tuple(dict.fromkeys(formulations)),
+                 quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
                  description=_get(data, "description", str, "", ""), source=data)
 
 

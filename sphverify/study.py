@@ -23,7 +23,7 @@ from .boundary.images import make_images
 from .fields import AnalyticField
 from .geometry import make_domain
 from .kernels import get_kernel
-from .particles import fill
+from .particles import fill, quadrature
 from .scene import Scene, scene_from_dict
 
 __all__ = ["Study", "tasks", "run_task", "run", "REGIONS", "NORMS"]
@@ -42,9 +42,11 @@ class Study:
 
 
 def tasks(scene: Scene, vtu: str | None = None) -> list[dict]:
-    """One serialisable task per kernel and level (``vtu``: a folder for particle files)."""
-    return [{"scene": scene.to_dict(), "kernel": k, "level": i, "vtu": vtu}
-            for k in scene.kernels for i in range(len(scene.levels))]
+    """One serialisable task per kernel, resolution and level (discrete sums, or the continuous
+    formulation by quadrature); ``vtu``: a folder for particle files."""
+    return [{"scene": scene.to_dict(), "kernel": k, "resolution": i, "level": lv, "vtu": vtu}
+            for lv in scene.formulations for k in scene.kernels
+            for i in range(len(scene.levels))]
 
 
 @dataclass(frozen=True)
@@ -53,8 +55,9 @@ class Setup:
 
     domain: object
     eps: float
-    x: np.ndarray
-    volume: np.ndarray
+    x: np.ndarray          # the targets: the particles
+    volume: np.ndarray     # their volumes
+    y: np.ndarray          # the sources: the particles again, or quadrature nodes
     radius: float
     fluid: operators.Block
     images: object | None
@@ -63,24 +66,43 @@ class Setup:
     seconds: float
 
 
-def prepare(scene: Scene, kernel_name: str, h: float, eps: float) -> Setup:
-    """Particles, images (only when needed) and the one neighbour search per particle set."""
+def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
+            gauss: int | None = None) -> Setup:
+    """Particles, images (only when needed) and the one neighbour search per particle set.
+
+    With ``gauss`` (points per cell and axis) the sources are Gauss nodes instead of the
+    particles: the continuous formulation, evaluated at the same particles (``quadrature_cells``).
+    """
     t0 = time.perf_counter()
     domain = make_domain(scene.domain)
     kernel = get_kernel(kernel_name)
     parts = fill(domain, eps, scene.lattice, scene.jitter, scene.seed)
+    src = parts if gauss is None else quadrature(
+        domain, quadrature_cells(parts, h, scene.quadrature), gauss)
     radius = kernel.support(h)
     ghosts = any(boundary.get_treatment(t).ghosts for t in scene.treatments)
-    fluid = operators.make_block(parts.x, parts.x, parts.volume,
-                                 neighbors.pairs(parts.x, parts.x, radius), kernel, h)
+    fluid = operators.make_block(parts.x, src.x, src.volume,
+                                 neighbors.pairs(parts.x, src.x, radius), kernel, h)
     images = image_block = None
     if ghosts or any(domain.periodic):
-        images = make_images(domain, parts.x, parts.volume, radius, walls=ghosts)
+        images = make_images(domain, src.x, src.volume, radius, walls=ghosts)
         image_block = operators.make_block(parts.x, images.y, images.volume,
                                            neighbors.pairs(parts.x, images.y, radius), kernel, h)
     band = domain.wall_distance(parts.x) < radius
-    return Setup(domain, parts.eps, parts.x, parts.volume, radius, fluid, images, image_block, band,
-                 time.perf_counter() - t0)
+    return Setup(domain, parts.eps, parts.x, parts.volume, src.x, radius, fluid, images,
+                 image_block, band, time.perf_counter() - t0)
+
+
+def quadrature_cells(parts, h: float, per_h: int) -> float:
+    """Cell width of the continuous formulation's quadrature: about h / per_h, and eps / (2m) so
+    that every cell-centred particle x_i, and x_i +- k h (the kernel's breakpoints and support
+    edge, for h/eps rational enough), fall on cell boundaries, as do the walls. Each cell then
+    holds a smooth piece of the integrand in 1-D and Gauss quadrature converges fast."""
+    eps = parts.spacing[0]
+    ratio = h / eps
+    m0 = max(1, round(per_h / (2 * ratio)))
+    aligned = [m for m in range(m0, 4 * m0 + 1) if abs(2 * m * ratio - round(2 * m * ratio)) < 1e-9]
+    return eps / (2 * (aligned[0] if aligned else m0))
 
 
 def reference(scene: Scene):
@@ -106,8 +128,8 @@ def fields(scene: Scene) -> dict:
     return out
 
 
-def _ref_errors(field, x: np.ndarray, op: operators.Assembled, maps, quantity: str,
-                regions: dict) -> dict:
+def _ref_errors(field, x: np.ndarray, y: np.ndarray, op: operators.Assembled, maps,
+                quantity: str, regions: dict, extra: np.ndarray | None = None) -> dict:
     """The reference's error as the SPH measurement sees it, per region (L-infinity).
 
     Two parts: the reference's own error estimate of the exact operator value (``quantity``),
@@ -115,11 +137,13 @@ def _ref_errors(field, x: np.ndarray, op: operators.Assembled, maps, quantity: s
     sum_j |coef_ij| e_j (a derivative operator multiplies a value error by ~ 1/h or 1/h^2, so a
     reference accurate in its values can still limit a Laplacian). 0 for analytic fields.
     """
+    e = np.zeros(len(x)) if extra is None else extra
     if not hasattr(field, "ref_err"):
-        return {f"ref_err_{r}": 0.0 for r in regions}
-    e_in = field.ref_err(x, "value")
-    carried = op.bound([np.abs(P) @ e_in for P, _ in maps], e_in)
-    e = field.ref_err(x, quantity) + carried
+        return {f"ref_err_{r}": float(e[m].max()) if m.any() else float("nan")
+                for r, m in regions.items()}
+    e_in, e_own = field.ref_err(y, "value"), field.ref_err(x, "value")
+    carried = op.bound([np.abs(P) @ e_in for P, _ in maps], e_own)
+    e = e + field.ref_err(x, quantity) + carried
     return {f"ref_err_{r}": float(e[m].max()) if m.any() else float("nan")
             for r, m in regions.items()}
 
@@ -140,16 +164,18 @@ def source_blocks(treatment: boundary.Treatment, s: Setup) -> list[operators.Blo
 
 def value_maps(treatment: boundary.Treatment, s: Setup, field, neumann: bool):
     """The affine maps u_b = P_b u + a_b from the fluid values onto each block's sources."""
-    n, ncomp = len(s.x), field.n_components
-    maps = [(sp.identity(n, format="csr"), np.zeros((n, ncomp)))]
+    m, ncomp = len(s.y), field.n_components
+    maps = [(sp.identity(m, format="csr"), np.zeros((m, ncomp)))]
     if s.images is not None:
-        maps.append(boundary.extension(treatment, s.images, n, s.domain, field, neumann))
+        maps.append(boundary.extension(treatment, s.images, m, s.domain, field, neumann))
     return maps
 
 
-def evaluate(op: operators.Assembled, maps, u: np.ndarray) -> np.ndarray:
-    """The operator's values (n, n_out) for fluid values u (n, ncomp): sources u_b = P_b u + a_b."""
-    return op.apply([P @ u + a for P, a in maps], u)
+def evaluate(op: operators.Assembled, maps, u: np.ndarray, own: np.ndarray | None = None
+             ) -> np.ndarray:
+    """The operator's values (n, n_out) for source values u (m, ncomp) — u_b = P_b u + a_b on each
+    block — and the targets' own values ``own`` (the same u when the sources are the particles)."""
+    return op.apply([P @ u + a for P, a in maps], u if own is None else own)
 
 
 def affine(op: operators.Assembled, maps) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -172,8 +198,11 @@ def _norms(err: np.ndarray, volume: np.ndarray, mask: np.ndarray) -> tuple[float
 def run_task(task: dict) -> list[dict]:
     """Errors of every treatment x operator of one (scene, kernel, level): a pure function."""
     scene = scene_from_dict(task["scene"])
-    level = scene.levels[task["level"]]
-    s = prepare(scene, task["kernel"], level.h, level.eps)
+    level = scene.levels[task["resolution"]]
+    continuous = task["level"] == "continuous"
+    s = prepare(scene, task["kernel"], level.h, level.eps, 5 if continuous else None)
+    # the quadrature error estimate: the same cells with 3 Gauss points instead of 5
+    coarse = prepare(scene, task["kernel"], level.h, level.eps, 3) if continuous else None
     flds = fields(scene)
     neumann = scene.field["boundary"] == "neumann"
     n = len(s.x)
@@ -196,7 +225,14 @@ def run_task(task: dict) -> list[dict]:
             t1 = time.perf_counter()
             if form.acts_on not in maps:
                 maps[form.acts_on] = value_maps(treatment, s, field, neumann)
-            got = evaluate(op, maps[form.acts_on], field.value(s.x))
+            own = field.value(s.x)
+            got = evaluate(op, maps[form.acts_on], field.value(s.y), own)
+            quad_err = None
+            if coarse is not None:
+                op2 = operators.assemble(form, source_blocks(treatment, coarse), s.x)
+                got2 = evaluate(op2, value_maps(treatment, coarse, field, neumann),
+                                field.value(coarse.y), own)
+                quad_err = np.linalg.norm(got - got2, axis=1)
             seconds = s.seconds + t_assemble + time.perf_counter() - t1
             exact = form.exact(field, s.x).reshape(n, -1)
             err = np.linalg.norm(got - exact, axis=1)
@@ -204,14 +240,15 @@ def run_task(task: dict) -> list[dict]:
             scale = form.scale(field, s.x, exact)
             row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
                    "operator": opname, "variant": variant, "treatment": tname,
-                   "level": "discrete", "path": scene.path, "h": level.h,
+                   "level": task["level"], "path": scene.path, "h": level.h,
                    "eps": s.eps,
                    "n_particles": n, "n_band": int(s.band.sum())}
             for region, mask in regions.items():
                 linf, l2 = _norms(err, s.volume, mask)
                 row[f"err_linf_{region}"], row[f"err_l2_{region}"] = linf, l2
                 row[f"rel_linf_{region}"], row[f"rel_l2_{region}"] = linf / scale, l2 / scale
-            row.update(_ref_errors(field, s.x, op, maps[form.acts_on], form.quantity, regions))
+            row.update(_ref_errors(field, s.x, s.y, op, maps[form.acts_on], form.quantity,
+                                   regions, quad_err))
             row.update({"ref_err": row["ref_err_all"],
                         "n_outside": getattr(field, "n_outside_last", 0), "time_s": seconds,
                         "status": "ok", "version": __version__})
@@ -237,7 +274,8 @@ def _write_vtu(task: dict, scene: Scene, treatment: str, x: np.ndarray, arrays: 
 
     folder = Path(task["vtu"])
     folder.mkdir(parents=True, exist_ok=True)
-    name = f"{scene.name}_{task['kernel']}_level{task['level']}_{treatment}.vtu"
+    name = (f"{scene.name}_{task['kernel']}_{task['level']}{task['resolution']}_"
+            f"{treatment}.vtu")
     write_particles_vtu(folder / name, x, arrays)
 
 

@@ -240,3 +240,11 @@ def test_orders_table_failed_group_reported():
 def test_two_levels_show_no_trend():
     fit = verdict_of([0.1, 0.05], [1e-2, 2.5e-3])
     assert fit.order == pytest.approx(2.0) and fit.verdict == "not-asymptotic"
+
+
+def test_fixed_h_path_flat_error_is_the_smoothing_floor():
+    eps = np.array([0.05, 0.033, 0.025, 0.02])
+    err = np.array([0.31, 0.30, 0.30, 0.30])            # tends to the continuous error at this h
+    assert verdict_of(eps, err).verdict == "inconsistent"
+    fit = classify(eps, err, err, np.zeros(4), fixed_h=True)
+    assert fit.verdict == "saturated" and fit.floor == pytest.approx(0.30)

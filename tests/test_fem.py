@@ -100,7 +100,7 @@ def test_ref_err_estimates_the_first_solution_and_bounds_the_reported_one(domain
     np.testing.assert_allclose(field.laplacian(x)[:, 0], u.laplacian(x)[:, 0], atol=1e-12)
 
 
-def test_points_on_and_outside_the_curved_wall_are_evaluated_and_counted():
+def test_points_on_and_outside_the_curved_wall_are_evaluated_and_counted(tmp_path):
     problem = ReferenceProblem("poisson", DISC, exact="cos(pi*(x**2+y**2)/2)", degree=2,
                                mesh_size=0.3)
     field = fem.solve_reference(problem, use_cache=False)
@@ -113,7 +113,11 @@ def test_points_on_and_outside_the_curved_wall_are_evaluated_and_counted():
     assert np.isfinite(values).all() and np.isfinite(grads).all()
     assert 100 <= field.n_outside_last <= 150  # the r > 1 rings, and some of r = 1
     assert np.isfinite(field.ref_err(x, "gradient")).all()
-    np.testing.assert_allclose(values[50:100, 0], 0.0, atol=1e-2)  # u = 0 on the circle
+    np.testing.assert_allclose(values[:50, 0], 0.0, atol=1e-4)  # u = 0 on the circle
+    field.write_vtu(tmp_path / "wall.vtu", x, {"ring": np.arange(len(x))})
+    back = meshio.read(tmp_path / "wall.vtu")
+    np.testing.assert_array_equal(back.point_data["value"], values[:, 0])
+    assert set(back.point_data) == {"value", "ref_err_value", "ref_err_gradient", "ring"}
 
 
 def test_lshape_corner_singularity_shows_in_the_estimate():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,11 @@ def _scene() -> sv.Scene:
 
 
 def _expectations():
-    return [e for e in load_expected(EXPECTED) if e.match.get("scene") == "flat-wall-1d"]
+    """The expectations that apply to the discrete flat-wall-1d scene (never an empty list)."""
+    exps = [e for e in load_expected(EXPECTED)
+            if fnmatch.fnmatchcase("flat-wall-1d", e.match.get("scene", "*"))]
+    assert len(exps) > 20
+    return exps
 
 
 @pytest.fixture(scope="module")

@@ -103,6 +103,14 @@ def test_curved_disc_reproduces_linear_functions_inside_and_outside():
                                rtol=0, atol=1e-13)
 
 
+def test_fine_curved_mesh_finds_every_point_inside():
+    """Newton must stop at its roundoff floor (|dX| ~ 1e-16 / h), not demand 1e-14."""
+    mesh = MeshTri2.init_circle(6)
+    r, th = 1 - np.logspace(-1, -5, 2000), 2 * np.pi * RNG.random(2000)
+    loc = pointeval.locate(mesh, np.c_[r * np.cos(th), r * np.sin(th)])
+    assert loc.n_outside == 0
+
+
 def test_outside_points_are_extrapolated_from_the_nearest_element():
     mesh = MeshTri1.init_tensor(np.linspace(-1, 1, 9), np.linspace(-1, 1, 9))
     centroid = mesh.p[:, mesh.t].mean(axis=1)
