@@ -168,7 +168,8 @@ def classify(h, err, rel, ref_err, rules: VerdictRules | None = None,
     start, or the path holds h fixed (eps -> 0 at fixed h converges to the continuous operator,
     whose smoothing error at that h is the floor); ``floor`` = finest error, order nan;
     otherwise ``inconsistent`` (the error stays O(1) relative to the field); mildly growing
-    (``p <= -zero_order``): ``divergent`` if the last pairwise order is ``< -zero_order``, else ``not-asymptotic``; positive (``p >= zero_order``):
+    (``p <= -zero_order``): ``divergent`` if the last pairwise order is ``< -zero_order``,
+    else ``not-asymptotic``; positive (``p >= zero_order``):
     ``not-asymptotic`` if the pairwise orders inside the window spread by more than
     ``spread``, else ``consistent``. A non-finite fit, or one from only two levels (a single
     pairwise order shows no trend), is ``not-asymptotic``.
