@@ -320,6 +320,14 @@ def _mesh_bounds(domain: dict, dim: int):
     return mesh.p.min(axis=1), mesh.p.max(axis=1)
 
 
+def _portable(data: dict, domain: dict) -> dict:
+    """The scene as given, with a mesh file's path made absolute, so that the task dict a
+    worker re-validates does not depend on the worker's current directory."""
+    if domain["kind"] != "mesh":
+        return data
+    return {**data, "domain": {**data["domain"], "file": domain["file"]}}
+
+
 def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     """Validate a scene given as a plain dict (the parsed TOML)."""
     _check_keys(data, {"name", "dim", "description", "domain", "field", "discretization",
@@ -419,7 +427,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(dict.fromkeys(formulations)),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
-                 description=_get(data, "description", str, "", ""), source=data)
+                 description=_get(data, "description", str, "", ""),
+                 source=_portable(data, domain))
 
 
 def load_scene(path: str | Path) -> Scene:

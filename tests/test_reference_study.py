@@ -73,3 +73,26 @@ def test_ref_err_is_in_every_row_and_zero_for_analytic_fields(tmp_path, monkeypa
     a = sv.run(fem).results
     assert (a.ref_err > 0).all() and np.isfinite(a.ref_err).all()
     assert isinstance(a, pd.DataFrame)
+
+
+def test_a_user_mesh_file_runs_end_to_end(tmp_path, monkeypatch):
+    """A gmsh file (here: a triangulated square written by meshio) as the domain: particles in
+    its elements, the band from its boundary facets, the reference solved on it."""
+    import meshio
+    from skfem import MeshTri
+
+    monkeypatch.setattr("sphverify.refcache.DEFAULT_DIR", tmp_path / "cache")
+    m = MeshTri.init_tensor(np.linspace(0, 1, 9), np.linspace(0, 1, 9))
+    path = tmp_path / "square.msh"
+    meshio.write(path, meshio.Mesh(m.p.T, [("triangle", m.t.T)]), file_format="gmsh22")
+    scene = sv.scene_from_dict({
+        "name": "mesh", "dim": 2, "domain": {"kind": "mesh", "file": str(path)},
+        "field": {"kind": "poisson", "exact": EXACT},
+        "discretization": {"kernels": ["wendland-c4"], "h": [0.2, 0.1, 0.05], "h_over_eps": 3.0},
+        "study": {"operators": ["gradient/corrected"], "treatments": ["shepard"]}})
+    r = sv.run(scene).results
+    box = sv.run(sv.scene_from_dict({**scene.to_dict(), "domain": {
+        "kind": "rectangle", "bounds": [[0.0, 1.0], [0.0, 1.0]]}})).results
+    np.testing.assert_array_equal(r.n_particles, box.n_particles)   # same cells inside
+    np.testing.assert_array_equal(r.n_band, box.n_band)             # same band from the facets
+    np.testing.assert_allclose(r.err_linf_band, box.err_linf_band, rtol=0.02)
