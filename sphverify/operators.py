@@ -122,11 +122,11 @@ def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, k
     dx = x[rows] - y[cols]
     r = np.sqrt(np.einsum("ij,ij->i", dx, dx))
     dim = x.shape[1]
-    v = volume[cols]
-    w = v * kernel.value(r, h, dim)
-    f = np.zeros_like(r)
-    nz = r > 0
-    f[nz] = v[nz] * kernel.derivative(r[nz], h, dim) / r[nz]
+    shape, slope = kernel.shape(dim)
+    q = r / h
+    v = volume[cols] * (kernel.norm[dim] / h**dim)
+    w = v * shape(q)
+    f = np.divide(v * slope(q), r * h, out=np.zeros_like(r), where=r > 0)
     return Block(pairs, dx, w, f, y)
 
 
