@@ -121,3 +121,12 @@ def pairs(x: np.ndarray, y: np.ndarray, radius: float) -> Pairs:
     indices = np.empty(indptr[-1], np.int64)
     walk(x3, qorder, y3, order, start, lo, cell, ncell, r2, indptr, indices, True)
     return Pairs(indptr, indices, len(y3))
+
+
+def warm_up() -> None:
+    """Run both compilations of the walk once on a few points (loads the cached machine code)."""
+    x = np.zeros((4, 3))
+    order, start = _bin(x, np.zeros(3), 1.0, np.ones(3, np.int64))
+    for walk in _walk:
+        walk(x, order, x, order, start, np.zeros(3), 1.0, np.ones(3, np.int64), 1.0,
+             np.zeros(5, np.int64), np.zeros(0, np.int64), False)

@@ -115,6 +115,14 @@ def _csr_rowsum_py(indptr, data):
 _csr_rowsum = both(_csr_rowsum_py)
 
 
+def warm_up() -> None:
+    """Run both compilations of the mat-vec and the row sum once (loads the machine code)."""
+    indptr, indices, data = np.array([0, 1]), np.array([0]), np.ones(1)
+    for matvec, rowsum in zip(_csr_matvec, _csr_rowsum):
+        matvec(indptr, indices, data, data)
+        rowsum(indptr, data)
+
+
 def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, kernel: Kernel,
                h: float) -> Block:
     """Kernel values on the pairs between targets ``x`` and sources ``y`` (volumes ``volume``)."""

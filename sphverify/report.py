@@ -108,7 +108,9 @@ def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str]) ->
                   ""]
     lines += ["## Convergence tables", "", _convergence(results)]
     if figures:
-        lines += ["## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures]
+        lines += ["## Figures", "", "Error against h, then error against run time (time: "
+                  "particles, images, neighbour search, assembly and evaluation of that case; "
+                  "lower left is better).", ""] + [f"![{Path(f).stem}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
 
 
@@ -121,9 +123,11 @@ def _slope_triangle(ax, x0: float, y0: float, p: float, frac: float = 0.35) -> N
     ax.text(x0, math.sqrt(abs(y0 * y1)), f" {p:g}", ha="left", va="center", fontsize=7)
 
 
-def _figures(results: pd.DataFrame, folder: Path) -> list[str]:
-    """One figure per (scene, kernel, path): a panel per operator/variant, a colour per treatment,
-    band L-infinity solid, interior dashed, slope triangles 1 and 2 at the fine end."""
+def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[str]:
+    """One figure per (scene, kernel, path, level): a panel per operator/variant, a colour per
+    treatment, band L-infinity solid, interior dashed. ``x = "abscissa"``: error against h (or
+    eps), with slope triangles 1 and 2 at the fine end; ``x = "time_s"``: error against run time
+    (work-precision: lower left is better)."""
     names = []
     for (scene, kernel, path, level), g in results.groupby(["scene", "kernel", "path", "level"],
                                                            sort=True):
@@ -134,14 +138,14 @@ def _figures(results: pd.DataFrame, folder: Path) -> list[str]:
         for ax, (op, var) in zip(axes.flat, panels):
             c = g[(g.operator == op) & (g.variant == var)]
             for i, (t, d) in enumerate(c.groupby("treatment", sort=True)):
-                d = d.sort_values("abscissa")
+                d = d.sort_values(x)
                 if d.err_linf_band.notna().any():
-                    ax.loglog(d.abscissa, d.err_linf_band, "o-", color=f"C{i}", ms=3, label=t)
-                ax.loglog(d.abscissa, d.err_linf_interior, "s--", color=f"C{i}", ms=2, lw=0.8,
+                    ax.loglog(d[x], d.err_linf_band, "o-", color=f"C{i}", ms=3, label=t)
+                ax.loglog(d[x], d.err_linf_interior, "s--", color=f"C{i}", ms=2, lw=0.8,
                           label=None if d.err_linf_band.notna().any() else t)
             y = np.nanmin(c[c.abscissa == c.abscissa.min()][
                 ["err_linf_band", "err_linf_interior"]].to_numpy())
-            if np.isfinite(y) and y > 0:
+            if x == "abscissa" and np.isfinite(y) and y > 0:
                 for p in (1, 2):
                     _slope_triangle(ax, c.abscissa.min() * 2.0 * p, y / 4, p)
             ax.set_title(f"{op}/{var}", fontsize=8)
@@ -151,11 +155,11 @@ def _figures(results: pd.DataFrame, folder: Path) -> list[str]:
         for ax in list(axes.flat)[len(panels):]:
             ax.axis("off")
         axes[0, 0].legend(fontsize=6)
-        fig.suptitle(f"{scene}, {kernel}, {path}, {level}: L-inf error vs "
-                     f"{'eps' if path == 'fixed-h' else 'h'} (band solid, interior dashed)",
-                     fontsize=9)
+        against = ("run time [s]" if x == "time_s" else "eps" if path == "fixed-h" else "h")
+        fig.suptitle(f"{scene}, {kernel}, {path}, {level}: L-inf error vs {against} "
+                     f"(band solid, interior dashed)", fontsize=9)
         stem = f"{scene}_{kernel}_{path}_{level}".replace("/", "-").replace("=", "").replace(
-            "^", "")
+            "^", "") + ("_time" if x == "time_s" else "")
         name = f"figures/{stem}.png"
         fig.tight_layout()
         fig.savefig(folder / name, dpi=72)
@@ -173,7 +177,8 @@ def write_report(study, out: str | Path, figures: bool = True) -> Path:
         (tmp / "figures").mkdir()
         study.results.to_csv(tmp / "results.csv", index=False)
         study.orders.to_csv(tmp / "orders.csv", index=False)
-        names = _figures(study.results, tmp) if figures else []
+        names = (_figures(study.results, tmp) + _figures(study.results, tmp, x="time_s")
+                 if figures else [])
         (tmp / "report.md").write_text(markdown(study.results, study.orders, names))
         out.mkdir(exist_ok=True)
         if (out / "figures").exists():

@@ -259,11 +259,20 @@ def run_task(task: dict) -> list[dict]:
     return rows
 
 
+def warm_up() -> None:
+    """Load every compiled loop once, so that no case's time_s carries the one-off cost of
+    loading (or compiling) numba's machine code."""
+    neighbors.warm_up()
+    operators.warm_up()
+
+
 def _one_thread() -> None:
-    """Process-pool workers run numba on one thread each: the pool is the parallelism."""
+    """Process-pool workers run numba on one thread each (the pool is the parallelism), and
+    warm up before their first case."""
     import numba
 
     numba.set_num_threads(1)
+    warm_up()
 
 
 def _write_vtu(task: dict, scene: Scene, treatment: str, x: np.ndarray, arrays: dict) -> None:
@@ -288,6 +297,7 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
         reference(sc)
     todo = [t for sc in scenes for t in tasks(sc, vtu)]
     if executor == "serial":
+        warm_up()
         chunks = [run_task(t) for t in todo]
     elif executor == "processes":
         # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
