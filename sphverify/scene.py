@@ -1,15 +1,19 @@
 """Scenes: the TOML description of one study, validated key by key.
 
 Every problem is reported as one ``SceneError`` line naming the key path and, for names, the valid
-choices — the command line turns it into exit code 2. The schema (DESIGN.md, issue 2):
+choices — the command line turns it into exit code 2. The schema (DESIGN.md, issues 2-3):
 
     name, dim, description?
-    [domain]          kind (interval | rectangle | box), bounds, periodic? (bool or one per axis)
-    [field]           kind = "analytic", u = "expr" and/or v = ["expr", ...], boundary
+    [domain]          kind = interval | rectangle | box (bounds, periodic? bool or one per axis)
+                      | disc | ball (center, radius) | annulus (center, inner, outer) | lshape
+                      | mesh (file, relative to the scene file)
+    [field]           kind = "analytic": u = "expr" and/or v = ["expr", ...];
+                      kind = "poisson" | "stokes" | "heat": the fem.ReferenceProblem keys;
+                      boundary = "dirichlet" | "neumann" (the data the ghost rules use)
     [discretization]  kernels, h, and one path: h_over_eps | eps_exponent (+ eps_coefficient) |
                       eps (a list, with a single h); lattice, jitter, seed
     [study]           operators ("gradient": every variant, "gradient/difference": one),
-                      treatments
+                      treatments, levels = ["discrete", "continuous"]?, quadrature?
 """
 
 from __future__ import annotations
