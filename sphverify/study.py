@@ -1,6 +1,6 @@
 """Expand a scene into tasks and run them: the errors of every treatment x operator per level.
 
-A task is one (scene, kernel, level): a plain dict, so it can go to any
+A task is one (scene, kernel, resolution, level): a plain dict, so it can go to any
 ``concurrent.futures.Executor`` (a process pool, or a Dask ``Client.get_executor()``). Within a
 task the particles, the images and the neighbour search are made once and shared by every
 treatment and operator; nothing a scene does not ask for is built (no ghosts without a ghost
