@@ -201,7 +201,6 @@ def run_task(task: dict) -> list[dict]:
     level = scene.levels[task["resolution"]]
     continuous = task["level"] == "continuous"
     s = prepare(scene, task["kernel"], level.h, level.eps, 5 if continuous else None)
-    # the quadrature error estimate: the same cells with 3 Gauss points instead of 5
     coarse = prepare(scene, task["kernel"], level.h, level.eps, 3) if continuous else None
     flds = fields(scene)
     neumann = scene.field["boundary"] == "neumann"
@@ -210,53 +209,70 @@ def run_task(task: dict) -> list[dict]:
     rows, blocks, ops = [], {}, {}
     for tname in scene.treatments:
         treatment = boundary.get_treatment(tname)
-        closing = (treatment.ghosts, treatment.shepard)
         maps, arrays = {}, {"band": s.band.astype(float)}
         for opname, variant in scene.operators:
-            t0 = time.perf_counter()
             form = operators.get_operator(opname, variant)
-            field = flds[form.acts_on]
-            if closing not in blocks:
-                blocks[closing] = source_blocks(treatment, s)
-            if (closing, form) not in ops:       # assembled once, timed once, charged to each
-                ops[(closing, form)] = (operators.assemble(form, blocks[closing], s.x),
-                                        time.perf_counter() - t0)
-            op, t_assemble = ops[(closing, form)]
-            t1 = time.perf_counter()
-            if form.acts_on not in maps:
-                maps[form.acts_on] = value_maps(treatment, s, field, neumann)
-            own = field.value(s.x)
-            got = evaluate(op, maps[form.acts_on], field.value(s.y), own)
-            quad_err = None
-            if coarse is not None:
-                op2 = operators.assemble(form, source_blocks(treatment, coarse), s.x)
-                got2 = evaluate(op2, value_maps(treatment, coarse, field, neumann),
-                                field.value(coarse.y), own)
-                quad_err = np.linalg.norm(got - got2, axis=1)
-            seconds = s.seconds + t_assemble + time.perf_counter() - t1
-            exact = form.exact(field, s.x).reshape(n, -1)
-            err = np.linalg.norm(got - exact, axis=1)
-            arrays[f"{opname}-{variant}"], arrays[f"error {opname}-{variant}"] = got, err
-            scale = form.scale(field, s.x, exact)
             row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
                    "operator": opname, "variant": variant, "treatment": tname,
-                   "level": task["level"], "path": scene.path, "h": level.h,
-                   "eps": s.eps,
+                   "level": task["level"], "path": scene.path, "h": level.h, "eps": s.eps,
                    "n_particles": n, "n_band": int(s.band.sum())}
-            for region, mask in regions.items():
-                linf, l2 = _norms(err, s.volume, mask)
-                row[f"err_linf_{region}"], row[f"err_l2_{region}"] = linf, l2
-                row[f"rel_linf_{region}"], row[f"rel_l2_{region}"] = linf / scale, l2 / scale
-            row.update(_ref_errors(field, s.x, s.y, op, maps[form.acts_on], form.quantity,
-                                   regions, quad_err))
-            row.update({"ref_err": row["ref_err_all"],
-                        "n_outside": getattr(field, "n_outside_last", 0), "time_s": seconds,
-                        "status": "ok", "version": __version__})
+            try:
+                row.update(_measure(form, treatment, s, coarse, flds[form.acts_on], neumann,
+                                    regions, blocks, ops, maps, arrays))
+            except np.linalg.LinAlgError as e:   # e.g. a singular Bonet-Lok moment matrix
+                row.update({c: float("nan") for c in _MEASURED} | {
+                    "status": f"failed: {e}", "version": __version__})
             row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
             rows.append(row)
         if task.get("vtu"):
             _write_vtu(task, scene, tname, s.x, arrays)
     return rows
+
+
+_MEASURED = [f"{q}_{norm}_{region}" for q in ("err", "rel") for norm in ("linf", "l2")
+             for region in ("band", "interior", "all")] + [
+    "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "n_outside", "time_s"]
+
+
+def _measure(form, treatment, s: Setup, coarse: Setup | None, field, neumann: bool,
+             regions: dict, blocks: dict, ops: dict, maps: dict, arrays: dict) -> dict:
+    """The error columns of one operator form under one treatment. ``blocks`` and ``ops`` are
+    shared across treatments that close the support alike (assembled once, timed once, the time
+    charged to each); ``maps`` and ``arrays`` belong to the treatment."""
+    t0 = time.perf_counter()
+    closing = (treatment.ghosts, treatment.shepard)
+    if closing not in blocks:
+        blocks[closing] = source_blocks(treatment, s)
+    if (closing, form) not in ops:
+        ops[(closing, form)] = (operators.assemble(form, blocks[closing], s.x),
+                                time.perf_counter() - t0)
+    op, t_assemble = ops[(closing, form)]
+    t1 = time.perf_counter()
+    if form.acts_on not in maps:
+        maps[form.acts_on] = value_maps(treatment, s, field, neumann)
+    own = field.value(s.x)
+    got = evaluate(op, maps[form.acts_on], field.value(s.y), own)
+    quad_err = None
+    if coarse is not None:   # the quadrature error estimate: 3 Gauss points instead of 5
+        op2 = operators.assemble(form, source_blocks(treatment, coarse), s.x)
+        got2 = evaluate(op2, value_maps(treatment, coarse, field, neumann),
+                        field.value(coarse.y), own)
+        quad_err = np.linalg.norm(got - got2, axis=1)
+    seconds = s.seconds + t_assemble + time.perf_counter() - t1
+    exact = form.exact(field, s.x).reshape(len(s.x), -1)
+    err = np.linalg.norm(got - exact, axis=1)
+    name = f"{form.operator}-{form.variant}"
+    arrays[name], arrays[f"error {name}"] = got, err
+    scale = form.scale(field, s.x, exact)
+    out = {}
+    for region, mask in regions.items():
+        linf, l2 = _norms(err, s.volume, mask)
+        out[f"err_linf_{region}"], out[f"err_l2_{region}"] = linf, l2
+        out[f"rel_linf_{region}"], out[f"rel_l2_{region}"] = linf / scale, l2 / scale
+    out.update(_ref_errors(field, s.x, s.y, op, maps[form.acts_on], form.quantity, regions,
+                           quad_err))
+    return out | {"ref_err": out["ref_err_all"], "n_outside": getattr(field, "n_outside_last", 0),
+                  "time_s": seconds, "status": "ok", "version": __version__}
 
 
 def warm_up() -> None:

@@ -252,3 +252,31 @@ def test_spawned_process_executor_equals_serial(make_scene_dict, serial_study):
         parallel = sv.run(_jittered_scene(make_scene_dict), executor=pool)
     pd.testing.assert_frame_equal(_strip(serial_study.results), _strip(parallel.results))
     pd.testing.assert_frame_equal(serial_study.orders, parallel.orders)
+
+
+def test_a_numerical_failure_is_a_failed_row_not_a_traceback(monkeypatch):
+    """A singular Bonet-Lok moment matrix (forced here) fails its rows, the rest runs on, and
+    the orders table reports the failed case as no-data rather than dropping it."""
+    from sphverify import operators
+
+    key = ("gradient", "corrected")
+    form = operators.OPERATORS[key]
+
+    def singular(blocks, dim, x):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setitem(operators.OPERATORS, key, dataclasses.replace(form, build=singular))
+    scene = sv.scene_from_dict({
+        "name": "f", "dim": 1, "domain": {"kind": "interval", "bounds": [0.0, 1.0]},
+        "field": {"kind": "analytic", "u": "exp(x)"},
+        "discretization": {"kernels": ["cubic"], "h": [0.1, 0.05, 0.025], "h_over_eps": 2.5},
+        "study": {"operators": ["gradient/corrected", "interpolation"],
+                  "treatments": ["shepard"]}})
+    study = sv.run(scene)
+    r = study.results
+    failed = r[r.variant == "corrected"]
+    assert (failed.status == "failed: Singular matrix").all() and failed.err_linf_all.isna().all()
+    assert (r[r.operator == "interpolation"].status == "ok").all()
+    o = study.orders
+    assert (o[o.variant == "corrected"].verdict == "no-data").all()
+    assert (o[o.operator == "interpolation"].verdict != "no-data").all()
