@@ -88,6 +88,16 @@ class Box:
             d = np.minimum(d, f.distance(x))
         return d
 
+    def closest_point(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(foot on the nearest wall, its outward unit normal) for every point."""
+        walls = self.walls
+        nearest = np.argmin(np.stack([f.distance(x) for f in walls]), axis=0)
+        foot, normal = x.copy(), np.zeros_like(x)
+        for i, f in enumerate(walls):
+            m = nearest == i
+            foot[m], normal[m] = f.foot(x[m]), f.normal(int(m.sum()), self.dim)
+        return foot, normal
+
 
 @dataclass(frozen=True)
 class Ball:
@@ -157,6 +167,15 @@ class Annulus:
         r = np.linalg.norm(x - np.asarray(self.center), axis=1)
         return np.minimum(self.outer - r, r - self.inner)
 
+    def closest_point(self, x):
+        """(closest point on the nearer circle, outward unit normal of the domain there)."""
+        d = x - np.asarray(self.center)
+        r = np.linalg.norm(d, axis=1, keepdims=True)
+        radial = d / np.where(r > 0, r, 1.0)
+        outer = (self.outer - r) <= (r - self.inner)
+        foot = np.asarray(self.center) + np.where(outer, self.outer, self.inner) * radial
+        return foot, np.where(outer, radial, -radial)
+
 
 @dataclass(frozen=True)
 class Polygon:
@@ -195,13 +214,29 @@ class Polygon:
 
     def wall_distance(self, x: np.ndarray, signed: bool = True) -> np.ndarray:
         """Distance to the nearest edge."""
+        return np.linalg.norm(x - self.closest_point(x)[0], axis=1)
+
+    def closest_point(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(closest point on the edges, outward unit normal of that edge; at a vertex, the
+        normal of one of its two edges)."""
         a, b = self._edges()
-        d = np.full(len(x), np.inf)
-        for p, q in zip(a, b):
-            e = q - p
-            t = np.clip(((x - p) @ e) / (e @ e), 0.0, 1.0)
-            d = np.minimum(d, np.linalg.norm(x - (p + t[:, None] * e), axis=1))
-        return d
+        e = b - a
+        outward = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
+        n = len(x)
+        foot, j = nearest_on_segments(x, np.broadcast_to(a, (n, *a.shape)),
+                                      np.broadcast_to(b, (n, *b.shape)))
+        return foot, outward[j]
+
+
+def nearest_on_segments(x: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """For points x (n, 2) and k candidate segments each, a and b (n, k, 2): the closest point of
+    the nearest candidate (n, 2) and its index (n,)."""
+    e = b - a
+    t = np.clip(np.einsum("nkd,nkd->nk", x[:, None] - a, e) / np.einsum("nkd,nkd->nk", e, e),
+                0.0, 1.0)
+    p = a + t[..., None] * e
+    j = np.argmin(np.linalg.norm(x[:, None] - p, axis=2), axis=1)
+    return p[np.arange(len(x)), j], j
 
 
 LSHAPE = Polygon(((-1.0, -1.0), (0.0, -1.0), (0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (-1.0, 1.0)))
@@ -224,6 +259,12 @@ class MeshDomain:
         self._b = mesh.p[:, facets[-1]].T
         pts = np.vstack([self._a, self._b, mesh.p[:, facets].mean(axis=1).T])
         self._tree = cKDTree(pts if self.dim != 2 else 0.5 * (self._a + self._b))
+        if self.dim == 2:       # outward: away from the element on the inside of each facet
+            e = self._b - self._a
+            n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
+            inside = mesh.p[:, mesh.t[:, mesh.f2t[0, mesh.boundary_facets()]]].mean(axis=1).T
+            flip = np.einsum("ij,ij->i", n, 0.5 * (self._a + self._b) - inside) < 0
+            self._normal = np.where(flip[:, None], -n, n)
 
     def contains(self, x: np.ndarray) -> np.ndarray:
         from .pointeval import locate
@@ -233,13 +274,16 @@ class MeshDomain:
     def wall_distance(self, x: np.ndarray) -> np.ndarray:
         if self.dim != 2:
             return self._tree.query(x)[0]
+        return np.linalg.norm(x - self.closest_point(x)[0], axis=1)
+
+    def closest_point(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(closest point on the boundary segments, outward unit normal), 2-D meshes."""
+        if self.dim != 2:
+            raise NotImplementedError("closest points on 3-D mesh boundaries are not built yet")
         k = min(8, len(self._a))
-        _, idx = self._tree.query(x, k=k)
-        idx = idx.reshape(len(x), k)
-        a, e = self._a[idx], self._b[idx] - self._a[idx]                    # (n, k, 2)
-        t = np.clip(np.einsum("nkd,nkd->nk", x[:, None] - a, e)
-                    / np.einsum("nkd,nkd->nk", e, e), 0.0, 1.0)
-        return np.linalg.norm(x[:, None] - (a + t[..., None] * e), axis=2).min(axis=1)
+        idx = self._tree.query(x, k=k)[1].reshape(len(x), k)
+        foot, j = nearest_on_segments(x, self._a[idx], self._b[idx])
+        return foot, self._normal[idx[np.arange(len(x)), j]]
 
 
 def make_domain(domain: dict):

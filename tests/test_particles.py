@@ -65,3 +65,41 @@ def test_shepard_constant_and_corrected_linear_are_exact_on_the_hexagonal_lattic
     got = study.evaluate(grad, study.value_maps(t, s, field, False), field.value(s.x))
     np.testing.assert_allclose(got, np.tile([3.0, -1.0], (len(s.x), 1)), atol=1e-11)
     assert s.band.sum() > 0
+
+
+@pytest.mark.parametrize("domain", [
+    Box((0.0, 0.0), (1.0, 0.6), (False, False)), Ball((0.2, -0.1), 0.8), LSHAPE,
+    __import__("sphverify.geometry", fromlist=["Annulus"]).Annulus((0.0, 0.0), 0.3, 1.0)])
+def test_closest_point_is_on_the_wall_at_the_wall_distance_with_an_outward_normal(domain):
+    p = fill(domain, 0.05)
+    foot, normal = domain.closest_point(p.x)
+    d = domain.wall_distance(p.x)
+    np.testing.assert_allclose(np.linalg.norm(p.x - foot, axis=1), d, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(domain.wall_distance(foot), 0.0, atol=1e-12)
+    # a step outward along the normal leaves the domain, a step inward stays in it (away from
+    # the polygon's vertices, where the normal of either edge is as good as the other)
+    edge = np.ones(len(foot), bool)
+    for v in getattr(domain, "vertices", ()):
+        edge &= np.linalg.norm(foot - np.asarray(v), axis=1) > 1e-9
+    assert not domain.contains(foot[edge] + 1e-6 * normal[edge]).any()
+    assert domain.contains(foot[edge] - 1e-6 * normal[edge]).all()
+
+
+def test_mesh_domain_closest_point_matches_the_polygon():
+    from sphverify.fem import build_mesh
+    from sphverify.geometry import MeshDomain
+
+    mesh, poly = MeshDomain(build_mesh({"kind": "lshape"}, 0.1)), LSHAPE
+    p = fill(poly, 0.05)
+    np.testing.assert_allclose(mesh.wall_distance(p.x), poly.wall_distance(p.x), atol=1e-12)
+    f1, n1 = mesh.closest_point(p.x)
+    f2, n2 = poly.closest_point(p.x)
+    np.testing.assert_allclose(poly.wall_distance(f1), 0.0, atol=1e-12)     # on the boundary
+    same = np.linalg.norm(f1 - f2, axis=1) < 1e-12     # elsewhere a tie between two walls
+    assert same.mean() > 0.95
+    at_vertex = np.zeros(len(f1), bool)
+    for v in poly.vertices:
+        at_vertex |= np.linalg.norm(f1 - np.asarray(v), axis=1) < 1e-9
+    ok = same & ~at_vertex
+    np.testing.assert_allclose(n1[ok], n2[ok], atol=1e-12)
