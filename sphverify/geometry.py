@@ -210,9 +210,9 @@ class Polygon:
             with np.errstate(divide="ignore", invalid="ignore"):
                 xs = p[0] + (x[:, 1] - p[1]) * (q[0] - p[0]) / (q[1] - p[1])
             inside ^= crosses & (x[:, 0] < xs)
-        return inside | (self.wall_distance(x, signed=False) < 1e-12)
+        return inside | (self.wall_distance(x) < 1e-12)
 
-    def wall_distance(self, x: np.ndarray, signed: bool = True) -> np.ndarray:
+    def wall_distance(self, x: np.ndarray) -> np.ndarray:
         """Distance to the nearest edge."""
         return np.linalg.norm(x - self.closest_point(x)[0], axis=1)
 

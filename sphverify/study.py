@@ -206,10 +206,11 @@ def run_task(task: dict) -> list[dict]:
     neumann = scene.field["boundary"] == "neumann"
     n = len(s.x)
     regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
-    rows, blocks, ops = [], {}, {}
+    setups = [s] if coarse is None else [s, coarse]
+    rows, shared = [], [({}, {}) for _ in setups]
     for tname in scene.treatments:
         treatment = boundary.get_treatment(tname)
-        maps, arrays = {}, {"band": s.band.astype(float)}
+        maps, arrays = [{} for _ in setups], {"band": s.band.astype(float)}
         for opname, variant in scene.operators:
             form = operators.get_operator(opname, variant)
             row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
@@ -217,8 +218,8 @@ def run_task(task: dict) -> list[dict]:
                    "level": task["level"], "path": scene.path, "h": level.h, "eps": s.eps,
                    "n_particles": n, "n_band": int(s.band.sum())}
             try:
-                row.update(_measure(form, treatment, s, coarse, flds[form.acts_on], neumann,
-                                    regions, blocks, ops, maps, arrays))
+                row.update(_measure(form, treatment, setups, flds[form.acts_on], neumann,
+                                    regions, shared, maps, arrays))
             except np.linalg.LinAlgError as e:   # e.g. a singular Bonet-Lok moment matrix
                 row.update({c: float("nan") for c in _MEASURED} | {
                     "status": f"failed: {e}", "version": __version__})
@@ -234,12 +235,14 @@ _MEASURED = [f"{q}_{norm}_{region}" for q in ("err", "rel") for norm in ("linf",
     "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "n_outside", "time_s"]
 
 
-def _measure(form, treatment, s: Setup, coarse: Setup | None, field, neumann: bool,
-             regions: dict, blocks: dict, ops: dict, maps: dict, arrays: dict) -> dict:
-    """The error columns of one operator form under one treatment. ``blocks`` and ``ops`` are
-    shared across treatments that close the support alike (assembled once, timed once, the time
-    charged to each); ``maps`` and ``arrays`` belong to the treatment."""
+def _values(form, treatment, s: Setup, field, neumann: bool, shared: tuple[dict, dict],
+            maps: dict):
+    """One form's values under one treatment on ``s``: (values, operator, assembly seconds,
+    evaluation seconds). ``shared`` = (blocks, operators) is kept across the treatments that
+    close the support alike (assembled once, timed once, the time charged to each); ``maps``
+    (the extension maps) belongs to the treatment."""
     t0 = time.perf_counter()
+    blocks, ops = shared
     closing = (treatment.ghosts, treatment.shepard)
     if closing not in blocks:
         blocks[closing] = source_blocks(treatment, s)
@@ -250,15 +253,22 @@ def _measure(form, treatment, s: Setup, coarse: Setup | None, field, neumann: bo
     t1 = time.perf_counter()
     if form.acts_on not in maps:
         maps[form.acts_on] = value_maps(treatment, s, field, neumann)
-    own = field.value(s.x)
-    got = evaluate(op, maps[form.acts_on], field.value(s.y), own)
+    got = evaluate(op, maps[form.acts_on], field.value(s.y), field.value(s.x))
+    return got, op, t_assemble, time.perf_counter() - t1
+
+
+def _measure(form, treatment, setups: list[Setup], field, neumann: bool, regions: dict,
+             shared: list[tuple[dict, dict]], maps: list[dict], arrays: dict) -> dict:
+    """The error columns of one operator form under one treatment. ``setups`` is the particle
+    setup, and for the continuous level also the 3-point quadrature whose difference from the
+    5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each."""
+    s = setups[0]
+    got, op, t_assemble, t_eval = _values(form, treatment, s, field, neumann, shared[0], maps[0])
     quad_err = None
-    if coarse is not None:   # the quadrature error estimate: 3 Gauss points instead of 5
-        op2 = operators.assemble(form, source_blocks(treatment, coarse), s.x)
-        got2 = evaluate(op2, value_maps(treatment, coarse, field, neumann),
-                        field.value(coarse.y), own)
+    if len(setups) > 1:
+        got2 = _values(form, treatment, setups[1], field, neumann, shared[1], maps[1])[0]
         quad_err = np.linalg.norm(got - got2, axis=1)
-    seconds = s.seconds + t_assemble + time.perf_counter() - t1
+    seconds = s.seconds + t_assemble + t_eval
     exact = form.exact(field, s.x).reshape(len(s.x), -1)
     err = np.linalg.norm(got - exact, axis=1)
     name = f"{form.operator}-{form.variant}"
@@ -269,7 +279,7 @@ def _measure(form, treatment, s: Setup, coarse: Setup | None, field, neumann: bo
         linf, l2 = _norms(err, s.volume, mask)
         out[f"err_linf_{region}"], out[f"err_l2_{region}"] = linf, l2
         out[f"rel_linf_{region}"], out[f"rel_l2_{region}"] = linf / scale, l2 / scale
-    out.update(_ref_errors(field, s.x, s.y, op, maps[form.acts_on], form.quantity, regions,
+    out.update(_ref_errors(field, s.x, s.y, op, maps[0][form.acts_on], form.quantity, regions,
                            quad_err))
     return out | {"ref_err": out["ref_err_all"], "n_outside": getattr(field, "n_outside_last", 0),
                   "time_s": seconds, "status": "ok", "version": __version__}
