@@ -12,16 +12,14 @@ import os
 import shutil
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from matplotlib.ticker import NullFormatter  # noqa: E402
-
-from . import twoscale  # noqa: E402
-from .paths import one_line, replace_files, slug, temp_dir  # noqa: E402
+from . import twoscale
+from .paths import one_line, replace_files, slug, temp_dir
 
 __all__ = ["write_report", "headline", "markdown"]
 
@@ -179,6 +177,55 @@ def _slope_triangle(ax, x0: float, y0: float, p: float, frac: float = 0.35) -> N
     ax.text(x0, math.sqrt(abs(y0 * y1)), f" {p:g}", ha="left", va="center", fontsize=7)
 
 
+_DECADE = FuncFormatter(lambda v, _: f"{v:.0e}".replace("e-0", "e-").replace("e+0", "e"))
+
+
+def _panel(ax, c: pd.DataFrame, x: str) -> None:
+    """One operator/variant: a colour per treatment, band solid, interior dashed; slope
+    triangles 1 and 2 at the fine end when ``x`` is the abscissa."""
+    for i, (t, d) in enumerate(c.groupby("treatment", sort=True)):
+        d = d.sort_values(x)
+        band = d.err_linf_band.notna().any()
+        if band:
+            ax.loglog(d[x], d.err_linf_band, "o-", color=f"C{i}", ms=3, label=t)
+        ax.loglog(d[x], d.err_linf_interior, "s--", color=f"C{i}", ms=2, lw=0.8,
+                  label=None if band else t)
+    y = np.nanmin(c[c.abscissa == c.abscissa.min()][
+        ["err_linf_band", "err_linf_interior"]].to_numpy())
+    if x == "abscissa" and np.isfinite(y) and y > 0:
+        for p in (1, 2):
+            _slope_triangle(ax, c.abscissa.min() * 2.0 * p, y / 4, p)
+    for axis in (ax.xaxis, ax.yaxis):   # major decades only: minor log ticks cost most of a
+        axis.set_minor_locator(NullLocator())   # figure's time and say little at 72 dpi
+        axis.set_major_locator(LogLocator(numticks=6))
+        axis.set_major_formatter(_DECADE)      # plain text: no mathtext layout per label
+    ax.tick_params(labelsize=6)
+    ax.grid(True, lw=0.3)
+
+
+def _figure(g: pd.DataFrame, title: str, x: str, path: Path) -> None:
+    """Draw one figure of a panel per operator/variant into ``path``. The layout is fixed
+    (``subplots_adjust``): ``tight_layout`` measured every tick label of every panel and was
+    most of the time of a figure."""
+    panels = sorted(g.groupby(["operator", "variant"]).groups)
+    cols = min(4, len(panels))
+    rows = math.ceil(len(panels) / cols)
+    width, height = 3.2 * cols, 2.7 * rows
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for ax, (op, var) in zip(axes.flat, panels):
+        _panel(ax, g[(g.operator == op) & (g.variant == var)], x)
+        ax.set_title(f"{op}/{var}", fontsize=8, y=1.0)   # y given: no title placement pass
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.subplots_adjust(left=0.55 / width, right=1 - 0.15 / width, bottom=0.35 / height,
+                        top=1 - 0.55 / height, wspace=0.3, hspace=0.45)
+    fig.savefig(path, dpi=72)
+
+
 def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[str]:
     """One figure per (scene, kernel, path, level): a panel per operator/variant, a colour per
     treatment, band L-infinity solid, interior dashed. ``x = "abscissa"``: error against h (or
@@ -187,39 +234,12 @@ def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[s
     names = []
     for (scene, kernel, path, level), g in results.groupby(["scene", "kernel", "path", "level"],
                                                            sort=True):
-        panels = sorted(g.groupby(["operator", "variant"]).groups)
-        cols = min(4, len(panels))
-        rows = math.ceil(len(panels) / cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.7 * rows), squeeze=False)
-        for ax, (op, var) in zip(axes.flat, panels):
-            c = g[(g.operator == op) & (g.variant == var)]
-            for i, (t, d) in enumerate(c.groupby("treatment", sort=True)):
-                d = d.sort_values(x)
-                if d.err_linf_band.notna().any():
-                    ax.loglog(d[x], d.err_linf_band, "o-", color=f"C{i}", ms=3, label=t)
-                ax.loglog(d[x], d.err_linf_interior, "s--", color=f"C{i}", ms=2, lw=0.8,
-                          label=None if d.err_linf_band.notna().any() else t)
-            y = np.nanmin(c[c.abscissa == c.abscissa.min()][
-                ["err_linf_band", "err_linf_interior"]].to_numpy())
-            if x == "abscissa" and np.isfinite(y) and y > 0:
-                for p in (1, 2):
-                    _slope_triangle(ax, c.abscissa.min() * 2.0 * p, y / 4, p)
-            ax.set_title(f"{op}/{var}", fontsize=8)
-            ax.xaxis.set_minor_formatter(NullFormatter())
-            ax.tick_params(labelsize=6)
-            ax.grid(True, which="both", lw=0.3)
-        for ax in list(axes.flat)[len(panels):]:
-            ax.axis("off")
-        axes[0, 0].legend(fontsize=6)
         against = ("run time [s]" if x == "time_s" else "eps" if path == "fixed-h" else "h")
-        fig.suptitle(one_line(f"{scene}, {kernel}, {path}, {level}", 120) +
-                     f": L-inf error vs {against} "
-                     f"(band solid, interior dashed)", fontsize=9)
+        title = (one_line(f"{scene}, {kernel}, {path}, {level}", 120) +
+                 f": L-inf error vs {against} (band solid, interior dashed)")
         stem = slug(f"{scene}_{kernel}_{path}_{level}") + ("_time" if x == "time_s" else "")
         name = f"figures/{stem}.png"
-        fig.tight_layout()
-        fig.savefig(folder / name, dpi=72)
-        plt.close(fig)
+        _figure(g, title, x, folder / name)
         names.append(name)
     return names
 
