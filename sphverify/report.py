@@ -65,14 +65,16 @@ def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str, str], pd.DataFra
 
 def _convergence(results: pd.DataFrame) -> str:
     """Per case: N, eps, h, h/eps, errors with pairwise orders, the reference's own error beside
-    each SPH error (when the field is a FEM reference), and the time."""
+    each SPH error (when the field is a FEM reference), the time of the case (set-up, assembly,
+    evaluation) and of one evaluation alone (the median of repeats)."""
     cols = ["err_linf_band", "err_linf_interior", "err_l2_all"]
     out = []
     for key, g in results.groupby(CASE, sort=True):
         g = g.sort_values("abscissa", ascending=False)
         fem = bool((g.ref_err > 0).any())
         head = ["N", "eps", "h", "h/eps", "L∞ band", "p"] + (["ref band"] if fem else []) + [
-            "L∞ interior", "p"] + (["ref int"] if fem else []) + ["L2 all", "p", "time [s]"]
+            "L∞ interior", "p"] + (["ref int"] if fem else []) + ["L2 all", "p", "time [s]",
+                                                                   "eval [s]"]
         out.append(f"#### {one_line(' · '.join(str(k) for k in key))}\n")
         out.append("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
         prev = None
@@ -88,7 +90,7 @@ def _convergence(results: pd.DataFrame) -> str:
                 region = c.rsplit("_", 1)[1]
                 if fem and region != "all":
                     cells.append(f"{getattr(r, f'ref_err_{region}'):.1e}")
-            cells.append(f"{r.time_s:.3f}")
+            cells += [f"{r.time_s:.3f}", f"{getattr(r, 'eval_s', float('nan')):.2e}"]
             out.append("| " + " | ".join(cells) + " |")
             prev = r
         out.append("")

@@ -269,9 +269,10 @@ def run_task(task: dict) -> list[dict]:
     return rows
 
 
+TIMINGS = ("setup_s", "assembly_s", "eval_s", "time_s")   # wall times: not reproducible
 _MEASURED = [f"{q}_{norm}_{region}" for q in ("err", "rel", "roundoff")
              for norm in ("linf", "l2") for region in ("band", "interior", "all")] + [
-    "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "n_outside", "time_s"]
+    "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "n_outside", *TIMINGS]
 
 
 def _values(form, treatment, s: Setup, field, neumann: bool, shared: tuple[dict, dict],
@@ -302,12 +303,13 @@ def _measure(form, treatment, setups: list[Setup], field, neumann: bool, regions
     setup, and for the continuous level also the 3-point quadrature whose difference from the
     5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each."""
     s = setups[0]
-    got, op, t_assemble, t_eval = _values(form, treatment, s, field, neumann, shared[0], maps[0])
+    got, op, t_assemble, _ = _values(form, treatment, s, field, neumann, shared[0], maps[0])
     quad_err = None
     if len(setups) > 1:
         got2 = _values(form, treatment, setups[1], field, neumann, shared[1], maps[1])[0]
         quad_err = np.linalg.norm(got - got2, axis=1)
-    seconds = s.seconds + t_assemble + t_eval
+    u_src, u_own = field.value(s.y), field.value(s.x)
+    t_eval = median_seconds(lambda: evaluate(op, maps[0][form.acts_on], u_src, u_own))
     exact = form.exact(field, s.x).reshape(len(s.x), -1)
     err = np.linalg.norm(got - exact, axis=1)
     name = f"{form.operator}-{form.variant}"
@@ -315,8 +317,7 @@ def _measure(form, treatment, setups: list[Setup], field, neumann: bool, regions
     arrays[name], arrays[f"error {name}"] = got, err
     length = float(np.max(np.asarray(s.domain.hi) - np.asarray(s.domain.lo)))
     scale = form.scale(field, s.x, exact, length)
-    roundoff = _roundoff(op, maps[0][form.acts_on], field.value(s.y), field.value(s.x),
-                         length / s.radius)
+    roundoff = _roundoff(op, maps[0][form.acts_on], u_src, u_own, length / s.radius)
     out = {}
     for region, mask in regions.items():
         linf, l2 = _norms(err, s.volume, mask)
@@ -327,7 +328,21 @@ def _measure(form, treatment, setups: list[Setup], field, neumann: bool, regions
     out.update(_ref_errors(field, s.x, s.y, op, maps[0][form.acts_on], form.quantity, regions,
                            quad_err))
     return out | {"ref_err": out["ref_err_all"], "n_outside": getattr(field, "n_outside_last", 0),
-                  "time_s": seconds, "status": "ok"}
+                  "setup_s": s.seconds, "assembly_s": t_assemble, "eval_s": t_eval,
+                  "time_s": s.seconds + t_assemble + t_eval, "status": "ok"}
+
+
+def median_seconds(fn, repeats: int = 5, budget: float = 0.5) -> float:
+    """The median wall time of ``fn()`` over up to ``repeats`` calls, made while they have
+    taken less than ``budget`` seconds together (at least one). The compiled loops are loaded
+    before the first case (:func:`warm_up`), so no call carries their compilation; the median
+    leaves out what else a single call may meet (a cold cache, a busy machine)."""
+    times: list[float] = []
+    while not times or (len(times) < repeats and sum(times) < budget):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
 
 
 def _roundoff(op: operators.Assembled, maps, u_src: np.ndarray, u_own: np.ndarray,

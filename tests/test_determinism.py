@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from sphverify.study import TIMINGS
+
 SCENE = """
 name = "determinism-1d"
 dim = 1
@@ -47,6 +49,6 @@ def test_one_and_two_threads_write_the_same_tables(tmp_path):
     one, two = _run(tmp_path, 1), _run(tmp_path, 2)
     for name in ("results.csv", "orders.csv"):
         a, b = pd.read_csv(one / name), pd.read_csv(two / name)
-        a, b = (t.drop(columns=[c for c in ("time_s",) if c in t]) for t in (a, b))
+        a, b = (t.drop(columns=[c for c in TIMINGS if c in t]) for t in (a, b))
         assert len(a) > 20
         pd.testing.assert_frame_equal(a, b, check_exact=True)

@@ -18,6 +18,7 @@ import sphverify.study
 from sphverify import boundary, operators, study
 from sphverify.fields import AnalyticField
 from sphverify.kernels import get_kernel
+from sphverify.study import TIMINGS
 
 RESULT_COLUMNS = ["scene", "dim", "kernel", "operator", "variant", "treatment", "level", "h",
                   "eps", "n_particles", "err_linf_band", "err_l2_band", "err_linf_interior",
@@ -174,7 +175,7 @@ def serial_study(make_scene_dict):
 
 
 def _strip(df: pd.DataFrame) -> pd.DataFrame:
-    return df.drop(columns=["time_s"]).reset_index(drop=True)
+    return df.drop(columns=list(TIMINGS)).reset_index(drop=True)
 
 
 def test_same_scene_same_numbers(make_scene_dict, serial_study):
