@@ -134,10 +134,53 @@ def _two_scale(maps: list[dict]) -> list[str]:
     return lines
 
 
+def _stability(spectra: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
+    """The stability section: a verdict per case, then the spectrum of every level and the
+    heat runs (sphverify.stability, sphverify.heat)."""
+    if spectra is None or spectra.empty:
+        return []
+    from .stability import verdicts
+
+    runs = pd.DataFrame() if runs is None else runs
+    summary = verdicts(spectra, runs)
+    cols = ["scene", "kernel", "operator", "variant", "treatment", "verdict", "max_real",
+            "dt_max_h2", "n_null", "err_T", "order_T", "unstable_runs"]
+    lines = ["## Stability", "",
+             "The operator on the fluid unknowns with the treatment folded in, M u + c: "
+             "`unstable` when an eigenvalue of M has a positive real part (above 1e-8 of the "
+             "spectral radius) at some level or a time-stepping run amplifies a perturbation "
+             "more than tenfold; else the heat equation's error at T against the FEM reference "
+             "under refinement (Crank-Nicolson): `convergent` at `order_T`, `inconsistent` "
+             "(stable, but the solution does not converge), or `stable` without a heat run. "
+             "max Re(λ), dt_max/h² (forward Euler's limit) and the null space at the finest "
+             "level (docs/theory.md §10).", "",
+             _table(summary[[c for c in cols if c in summary]], index=False, floatfmt=".3g"),
+             "", "### Spectra", ""]
+    spec_cols = ["scene", "kernel", "operator", "variant", "treatment", "h", "eps", "n",
+                 "max_real", "spectral_radius", "dt_max_h2", "n_right", "n_null", "min_abs",
+                 "abscissa", "departure", "method", "status"]
+    lines += [_table(spectra[[c for c in spec_cols if c in spectra]], index=False,
+                     floatfmt=".3g"), ""]
+    if not runs.empty:
+        run_cols = ["scene", "kernel", "treatment", "scheme", "h", "n", "dt", "steps",
+                    "err_T_band", "err_T_interior", "ref_err_T_all", "growth", "unstable",
+                    "status"]
+        lines += ["### Heat runs", "",
+                  "u_t = lap u + f to time T with the treatment's Laplacian: explicit at "
+                  "half the spectral limit, backward Euler and Crank-Nicolson with dt ~ h; the "
+                  "error at T against the FEM heat reference (whose error, space and time, is "
+                  "`ref_err_T`); `growth`: the largest amplification of a unit perturbation "
+                  "over the run (sphverify/heat.py).", "",
+                  _table(runs[[c for c in run_cols if c in runs]], index=False, floatfmt=".3g"),
+                  ""]
+    return lines
+
+
 def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
-             maps: list[dict] | None = None) -> str:
+             maps: list[dict] | None = None, spectra: pd.DataFrame | None = None,
+             runs: pd.DataFrame | None = None) -> str:
     """The report text: headline tables first, then floors, untrusted cases, the two-scale
-    maps and the convergence table of every case."""
+    maps, the stability section and the convergence table of every case."""
     lines = ["# sphverify report", "",
              "Cells: boundary-band L∞ order and verdict · interior (`int`) L∞ order (its verdict "
              "when not consistent); "
@@ -162,6 +205,7 @@ def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
                   _table(worst[CASE + ["region", "norm", "verdict", "pairwise", "evidence"]],
                          index=False), ""]
     lines += _two_scale(maps or [])
+    lines += _stability(spectra, runs)
     lines += ["## Convergence tables", "", _convergence(results)]
     if figures:
         lines += ["## Figures", "", "Error against h, then error against run time (time: "
@@ -252,9 +296,10 @@ def _levels(results: pd.DataFrame) -> pd.DataFrame:
 
 
 def write_report(study, out: str | Path, figures: bool = True) -> Path:
-    """Write results.csv, orders.csv, report.md and (with ``figures``) figures/*.png of ``study``
-    into ``out``. The figures replace the PNG files of ``out/figures``; without figures an
-    existing ``out/figures`` is left as it is (the report does not link it)."""
+    """Write results.csv, orders.csv, report.md, stability.csv and heat.csv (when the study has
+    spectra and heat runs) and (with ``figures``) figures/*.png of ``study`` into ``out``. The
+    figures replace the PNG files of ``out/figures``; without figures an existing
+    ``out/figures`` is left as it is (the report does not link it)."""
     out = Path(out)
     tmp = temp_dir(out, "report")
     try:
@@ -265,12 +310,19 @@ def write_report(study, out: str | Path, figures: bool = True) -> Path:
             names = _figures(levels, tmp) + _figures(levels, tmp, x="time_s")
         study.results.to_csv(tmp / "results.csv", index=False)
         study.orders.to_csv(tmp / "orders.csv", index=False)
+        written = ["results.csv", "orders.csv", "report.md"]
+        spectra, runs = (getattr(study, k, None) for k in ("stability", "heat"))
+        for name, table in (("stability.csv", spectra), ("heat.csv", runs)):
+            if table is not None and not table.empty:
+                table.to_csv(tmp / name, index=False)
+                written.append(name)
         maps = twoscale.maps(study.results)
-        (tmp / "report.md").write_text(markdown(levels, study.orders, names, maps))
+        (tmp / "report.md").write_text(markdown(levels, study.orders, names, maps, spectra,
+                                                runs))
         out.mkdir(exist_ok=True)
         if figures:
             replace_files(tmp / "figures", out / "figures", "*.png")
-        for name in ("results.csv", "orders.csv", "report.md"):
+        for name in written:
             os.replace(tmp / name, out / name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -13,7 +13,8 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
     [discretization]  kernels, h, and one path: h_over_eps | eps_exponent (+ eps_coefficient) |
                       eps (a list, with a single h); lattice, jitter, seed
     [study]           operators ("gradient": every variant, "gradient/difference": one),
-                      treatments, levels = ["discrete", "continuous"]?, quadrature?
+                      treatments, levels = ["discrete", "continuous"]?, quadrature?,
+                      two_scale?, stability? (["laplacian/morris", "divgrad/difference"])
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ class Scene:
     formulations: tuple[str, ...] = ("discrete",)
     quadrature: int = 16
     two_scale: bool = False   # measure the two-scale map of the band (sphverify.twoscale)
+    stability: tuple[str, ...] = ()   # operator spectra (and heat stepping): sphverify.stability
     lattice: str = "cartesian"
     jitter: float = 0.0
     seed: int = 0
@@ -338,6 +340,21 @@ def _check_resolved(domain: dict, levels: list[Level], lattice: str, lo, hi) -> 
         seen[same] = i
 
 
+def _stability(names: list) -> tuple[str, ...]:
+    """``[study] stability``: the operators whose spectra are measured (sphverify.stability)."""
+    from .stability import parse_target
+
+    _distinct(names, "study.stability")
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            _fail(f"study.stability[{i}]", f"expected a string, got {name!r}")
+        try:
+            parse_target(name)
+        except KeyError as e:
+            _fail(f"study.stability[{i}]", e.args[0])
+    return tuple(names)
+
+
 def _levels(t: dict) -> tuple[list[Level], str]:
     h = _floats(_get(t, "h", (list, int, float), "discretization"), "discretization.h")
     paths = [k for k in ("h_over_eps", "eps_exponent", "eps") if k in t]
@@ -489,8 +506,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                   f"(limit {MAX_PARTICLES:.0e}); coarsen it")
     _check_resolved(domain, levels, lattice, lo, hi)
     study = data["study"]
-    _check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale"},
-                "study")
+    _check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
+                        "stability"}, "study")
     formulations = _get(study, "levels", list, "study", ["discrete"])
     for i, lv in enumerate(formulations):
         if lv not in ("discrete", "continuous"):
@@ -539,11 +556,13 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                       or path == "fixed-h"):
         _fail("study.two_scale", "the two-scale map needs an interval, rectangle or box with a "
                                  "wall, the discrete level, and a path that refines h")
+    stability = _stability(_get(study, "stability", list, "study", []))
     return Scene(name=name, dim=dim, domain=domain, field=fld, kernels=tuple(kernels),
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(formulations),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
-                 two_scale=two_scale, description=_get(data, "description", str, "", ""),
+                 two_scale=two_scale, stability=stability,
+                 description=_get(data, "description", str, "", ""),
                  source=_portable(data, domain))
 
 

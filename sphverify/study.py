@@ -18,6 +18,7 @@ import time
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from dataclasses import field as default
 from pathlib import Path
 
 import numpy as np
@@ -46,11 +47,14 @@ class RunError(RuntimeError):
 
 @dataclass
 class Study:
-    """What a run gives: one row per case and level, and one per case, region and norm."""
+    """What a run gives: one row per case and level, and one per case, region and norm; for
+    scenes that ask (``[study] stability``), one per operator spectrum and per heat run."""
 
     scene_names: list[str]
     results: pd.DataFrame
     orders: pd.DataFrame
+    stability: pd.DataFrame = default(default_factory=pd.DataFrame)
+    heat: pd.DataFrame = default(default_factory=pd.DataFrame)
 
 
 def tasks(scene: Scene, vtu: str | None = None) -> list[dict]:
@@ -524,7 +528,8 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
     fit in ``max_memory`` together. The cases of every scene are measured first; the flat ones
     that need a companion measurement to be told apart (a discretisation floor from an
     inconsistency) get it in a second round, the two-scale maps in a third, and the verdicts
-    are given on everything."""
+    are given on everything; the operator spectra (and heat runs) of the scenes that ask for
+    them come last (sphverify.stability)."""
     scenes = scene if isinstance(scene, list) else [scene]
     workers = preflight(scenes, executor, max_memory)
     for sc in scenes:       # solve each reference once, here, so that every task reads the cache
@@ -544,4 +549,7 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
             results = pd.concat([results, pd.DataFrame(map_tasks(cells))], ignore_index=True)
     provenance = results.groupby("scene")[["scene_hash", "code"]].first()
     orders = orders.join(provenance, on="scene")
-    return Study([sc.name for sc in scenes], results, orders)
+    from . import stability  # it imports this module
+
+    spectra, heat = stability.run(scenes)      # a last round, here: only the scenes that ask
+    return Study([sc.name for sc in scenes], results, orders, spectra, heat)

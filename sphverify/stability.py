@@ -1,0 +1,312 @@
+"""Spectra of the treatments' operators: the stability half of Lax's theorem.
+
+Consistency (the error of an operator on a known field) is half of convergence; the other half
+is stability: a diffusion step u' = M u + c must not amplify. The operator on the fluid
+unknowns with a treatment folded in is the affine map ``M u + c`` (``study.closure``,
+``operators.assemble``, ``study.affine``); its spectrum decides:
+
+* ``max_real``: the largest real part of an eigenvalue. Positive: exp(t M) grows, and no
+  explicit or implicit step of u_t = M u is stable for every dt (docs/theory.md §10.1);
+* ``spectral_radius`` rho = max |lambda|, and the explicit (forward Euler) step limit
+  ``dt_max`` = min over lambda of -2 Re(lambda) / |lambda|^2 (2 / rho for a real spectrum),
+  reported also as ``dt_max_h2`` = dt_max / h^2;
+* ``n_right``: eigenvalues with Re(lambda) > TOL rho; ``n_null``: those with |lambda| <= TOL rho
+  (the null space: constants for a Neumann-like closure; for div grad also the lattice's
+  spurious modes, §10.3); ``min_abs``: the smallest |lambda| above that;
+* non-normality: the numerical abscissa ``abscissa`` = the largest eigenvalue of (M + M^T)/2,
+  the initial growth rate d/dt ||exp(tM)||_2 at t = 0 (Trefethen & Embree 2005, ch. 14; it
+  bounds ``max_real`` from above), and, from a full spectrum, Henrici's departure from
+  normality ``departure`` = sqrt(||M||_F^2 - sum |lambda|^2) / ||M||_F (0 for a normal M).
+
+Targets: ``laplacian/<variant>`` (any registered Laplacian) and ``divgrad/<variant>``, the
+pressure Poisson operator as a code builds it, the divergence of the gradient, both in one form
+(``divergence/<variant>`` after ``gradient/<variant>``), the treatment closing both supports.
+Up to :data:`DENSE_MAX` unknowns the spectrum is computed in full (LAPACK); above, ARPACK
+(scipy.sparse.linalg) gives the largest-magnitude eigenvalues (rho), those nearest 0 by
+shift-invert (the null space and the rightmost ones of a diffusion operator), the
+largest-real-part ones, and the numerical abscissa by symmetric Lanczos; ``method`` says which.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pandas as pd
+import scipy.linalg as la
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import analysis, boundary, operators, study
+from .fields import AnalyticField
+
+__all__ = ["TARGETS", "TOL", "DENSE_MAX", "parse_target", "operator_matrix", "spectrum",
+           "spectrum_row", "tasks", "run_task", "run", "verdicts"]
+
+TARGETS = ("laplacian", "divgrad")
+TOL = 1e-8          # relative to rho: an eigenvalue this close to 0 (or to the axis) is 0
+DENSE_MAX = 1000    # unknowns up to which the whole spectrum is computed
+NEAR = 12           # eigenvalues nearest 0 asked from ARPACK
+
+def parse_target(name: str) -> tuple[str, str]:
+    """``"laplacian/morris"`` -> ("laplacian", "morris"); ``"divgrad/difference"`` ->
+    ("divgrad", "difference"). KeyError (one line) for anything else."""
+    op, _, variant = name.partition("/")
+    if op not in TARGETS or not variant:
+        raise KeyError(f"'{name}' is no stability target (valid: laplacian/<variant>, "
+                       f"divgrad/<gradient variant>)")
+    operators.get_operator("gradient" if op == "divgrad" else op, variant)
+    if op == "divgrad":
+        operators.get_operator("divergence", variant)
+    return op, variant
+
+
+def _zero(dim: int, vector: bool) -> AnalyticField:
+    """A field that is 0: the data do not enter M (the value maps' P are geometry and rule)."""
+    return AnalyticField.from_text(["0"] * dim if vector else "0", dim)
+
+
+def _affine(treatment, setup: study.Setup, form, field, neumann: bool):
+    blocks, maps = study.closure(treatment, setup, field, neumann)
+    return study.affine(operators.assemble(form, blocks, setup.x), maps)
+
+
+def operator_matrix(setup: study.Setup, treatment: str, target: str, neumann: bool = False,
+                    field=None) -> tuple[sp.csr_matrix, np.ndarray | None]:
+    """(M, c) of a stability target under a treatment on a prepared level.
+
+    ``laplacian/<v>``: the Laplacian on the fluid values, M u + c, with c from ``field`` (the
+    wall data; None: 0). ``divgrad/<v>``: M = D G, the divergence of the gradient (each closed
+    by the treatment), and c = None: its affine part would need the gradient's wall data.
+    """
+    op, variant = parse_target(target)
+    t = boundary.get_treatment(treatment)
+    dim = setup.x.shape[1]
+    if op == "laplacian":
+        form = operators.get_operator(op, variant)
+        data = field if field is not None else _zero(dim, form.acts_on == "vector")
+        return _affine(t, setup, form, data, neumann)
+    G, _ = _affine(t, setup, operators.get_operator("gradient", variant), _zero(dim, False),
+                   neumann)
+    D, _ = _affine(t, setup, operators.get_operator("divergence", variant), _zero(dim, True),
+                   neumann)
+    return (D @ G).tocsr(), None
+
+
+def _quantities(lam: np.ndarray, rho: float, near: np.ndarray | None = None,
+                right: np.ndarray | None = None) -> dict:
+    """max_real, n_right, n_null, min_abs and dt_max from eigenvalues ``lam``: all of them, or
+    with ``near`` (those nearest 0) and ``right`` (the rightmost) from separate ARPACK calls,
+    which find some eigenvalues twice: then the null space is counted in ``near`` and the
+    right half plane in whichever of ``near`` and ``right`` holds more of it."""
+    tiny = TOL * rho
+    near = lam if near is None else near
+    right = lam if right is None else right
+    mag = np.abs(lam)
+    live = mag > tiny
+    n_right = max(int((near.real > tiny).sum()), int((right.real > tiny).sum()))
+    if n_right:
+        dt_max = 0.0
+    elif live.any():
+        dt_max = max(0.0, float(np.min(-2.0 * lam.real[live] / mag[live] ** 2)))
+    else:
+        dt_max = math.inf
+    near_mag = np.abs(near)
+    return {"max_real": float(lam.real.max()), "n_right": n_right,
+            "n_null": int((near_mag <= tiny).sum()),
+            "min_abs": float(near_mag[near_mag > tiny].min()) if (near_mag > tiny).any()
+            else math.nan, "dt_max": dt_max}
+
+
+def _dense(M: sp.csr_matrix, symmetric: bool) -> dict:
+    A = M.toarray()
+    lam = la.eigvalsh(A) if symmetric else la.eigvals(A)
+    rho = float(np.abs(lam).max()) if lam.size else 0.0
+    frob2 = float(np.sum(A * A))
+    departure = math.sqrt(max(0.0, frob2 - float(np.sum(np.abs(lam) ** 2)))) / math.sqrt(frob2) \
+        if frob2 > 0 else 0.0
+    abscissa = float(la.eigvalsh(0.5 * (A + A.T))[-1])
+    return {"spectral_radius": rho, **_quantities(np.asarray(lam, complex), rho),
+            "abscissa": abscissa, "departure": 0.0 if symmetric else departure,
+            "method": "dense (all eigenvalues)" + (", symmetric" if symmetric else "")}
+
+
+def _arpack(fn, *args, **kwargs) -> np.ndarray:
+    """ARPACK's eigenvalues; on no convergence, the ones that did converge."""
+    try:
+        return np.atleast_1d(fn(*args, return_eigenvectors=False, **kwargs))
+    except spla.ArpackNoConvergence as e:
+        return np.atleast_1d(e.eigenvalues)
+
+
+def _sparse(M: sp.csr_matrix, symmetric: bool) -> dict:
+    n = M.shape[0]
+    k = min(NEAR, n - 2)
+    eig = spla.eigsh if symmetric else spla.eigs
+    limit = {"maxiter": 50 * n}
+    big = _arpack(eig, M, k=4, which="LM", tol=1e-8, **limit)
+    rho = float(np.abs(big).max())
+    sigma = TOL * rho          # not 0: a null space makes M itself singular
+    near = _arpack(eig, M, k=k, sigma=sigma, which="LM", tol=1e-10, **limit).astype(complex)
+    sym = (0.5 * (M + M.T)).tocsr()
+    abscissa = float(_arpack(spla.eigsh, sym, k=1, which="LA", tol=1e-8, **limit).max())
+    # the abscissa bounds max_real from above: at or below TOL rho nothing lies to the right.
+    # Else ask for the rightmost, which ARPACK finds slowly when they cluster near 0 (bounded)
+    right = near
+    if not symmetric and abscissa > TOL * rho:
+        right = _arpack(spla.eigs, M, k=4, which="LR", tol=1e-8, maxiter=10 * n)
+    lam = np.concatenate([big, near, right]).astype(complex)
+    return {"spectral_radius": rho, **_quantities(lam, rho, near, right), "abscissa": abscissa,
+            "departure": 0.0 if symmetric else math.nan,
+            "method": f"arpack ({'symmetric, ' if symmetric else ''}4 largest |lambda|, "
+                      f"{k} nearest 0, 4 rightmost unless the abscissa is <= 0; n_right and "
+                      "n_null among these)"}
+
+
+def spectrum(M: sp.spmatrix, dense_max: int = DENSE_MAX) -> dict:
+    """The stability quantities of M (module docstring). A matrix with a non-finite entry is a
+    row whose ``status`` says so; so is a failure of the eigensolver."""
+    M = sp.csr_matrix(M, dtype=float)
+    if not np.isfinite(M.data).all():
+        return {"status": "failed: the matrix has non-finite entries (NaN or overflow)"}
+    if M.shape[0] < 3:
+        return {"status": f"failed: {M.shape[0]} unknowns"}
+    frob = sp.linalg.norm(M)
+    symmetric = bool(sp.linalg.norm(M - M.T) <= 1e-13 * frob)
+    try:
+        out = _dense(M, symmetric) if M.shape[0] <= dense_max else _sparse(M, symmetric)
+    except (la.LinAlgError, RuntimeError, ValueError) as e:   # singular shift, LAPACK, ARPACK
+        return {"status": f"failed: {type(e).__name__}: {e}".splitlines()[0]}
+    out["symmetric"] = symmetric
+    out["stable"] = out["n_right"] == 0
+    return out | {"status": "ok"}
+
+
+def spectrum_row(setup: study.Setup, h: float, treatment: str, target: str, neumann: bool,
+                 dense_max: int = DENSE_MAX) -> dict:
+    """One stability row: the spectrum of ``target`` under ``treatment`` on ``setup`` (of
+    smoothing length h), or a row whose status says why there is none (a singular moment
+    matrix, a non-finite entry)."""
+    t0 = time.perf_counter()
+    try:
+        M, _ = operator_matrix(setup, treatment, target, neumann)
+        out = spectrum(M, dense_max)
+        n = M.shape[0]
+    except (np.linalg.LinAlgError, FloatingPointError) as e:
+        out, n = {"status": f"failed: {type(e).__name__}: {e}".splitlines()[0]}, len(setup.x)
+    return {"n": n, "dt_max_h2": out.get("dt_max", math.nan) / h**2, **out,
+            "seconds": time.perf_counter() - t0}
+
+
+def tasks(scene) -> list[dict]:
+    """One stability task per kernel and resolution of a scene that asks for any."""
+    if not scene.stability:
+        return []
+    return [{"scene": scene.to_dict(), "kernel": k, "resolution": i}
+            for k in scene.kernels for i in range(len(scene.levels))]
+
+
+def _extent(domain) -> float:
+    return float(np.max(np.asarray(domain.hi) - np.asarray(domain.lo)))
+
+
+def run_task(task: dict) -> tuple[list[dict], list[dict]]:
+    """The stability rows of one (scene, kernel, resolution) -- every asked target under every
+    treatment of the scene -- and, when the field is a heat problem that the treatments can
+    step, the heat rows of every Laplacian target, treatment and scheme (sphverify.heat)."""
+    from . import heat
+    from .scene import scene_from_dict
+
+    scene = scene_from_dict(task["scene"])
+    level = scene.levels[task["resolution"]]
+    setup = study.prepare(scene, task["kernel"], level.h, level.eps)
+    neumann = scene.field["boundary"] == "neumann"
+    why_not = heat.applicable(scene)
+    space = reference = None
+    if why_not is None:
+        problem = scene.field["problem"]
+        space = heat.SpaceTime(problem["exact"], scene.dim, problem.get("f"),
+                               problem.get("initial"))
+        reference = study.reference(scene)
+    rows, heat_rows = [], []
+    for target in scene.stability:
+        op, variant = parse_target(target)
+        steppable = op == "laplacian" and operators.get_operator(op, variant).acts_on == "scalar"
+        for tname in scene.treatments:
+            case = {"scene": scene.name, "kernel": task["kernel"], "operator": op,
+                    "variant": variant, "treatment": tname, "level": "discrete",
+                    "path": scene.path, "resolution": task["resolution"], "h": level.h,
+                    "eps": setup.eps}
+            row = spectrum_row(setup, level.h, tname, target, neumann)
+            note = why_not or ("" if steppable else "time stepping takes a scalar Laplacian")
+            rows.append(case | row | {"heat": note or "stepped"})
+            if note or row.get("status") != "ok":
+                continue
+            for scheme in heat.SCHEMES:
+                heat_rows.append(case | {"n": row["n"]} | heat.heat_row(
+                    setup, tname, variant, space, float(scene.field["problem"]["time"]),
+                    scheme, reference, neumann, row["dt_max"], row["spectral_radius"],
+                    _extent(setup.domain), level.h))
+    return rows, heat_rows
+
+
+def run(scenes) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(stability, heat) tables of the scenes that ask for stability (``[study] stability``),
+    made in this process: every task is one set of particles and a few eigenvalue problems."""
+    rows, heat_rows = [], []
+    for sc in scenes:
+        for task in tasks(sc):
+            r, hr = run_task(task)
+            rows += r
+            heat_rows += hr
+    return pd.DataFrame(rows), pd.DataFrame(heat_rows)
+
+
+CASE = ("scene", "kernel", "operator", "variant", "treatment", "level", "path")
+
+
+def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
+             rules: analysis.VerdictRules | None = None) -> pd.DataFrame:
+    """Per case (scene, kernel, target, treatment): stability and convergence together.
+
+    ``unstable`` when an eigenvalue lies in the right half plane at some level or a time
+    stepping run amplifies (heat.GROWTH_LIMIT); else, with heat runs on at least three levels,
+    the error at T under refinement (Crank-Nicolson; ``analysis.classify`` with the
+    reference's error): ``convergent`` (a consistent order), ``inconsistent`` (a floor, or an
+    error that grows: stable, but the solution does not converge), or the verdict of the
+    sequence that prevents either (``not-asymptotic``, ``reference-limited``); ``stable``
+    without heat runs; ``failed`` when a level has no spectrum.
+    """
+    out = []
+    if stab.empty:
+        return pd.DataFrame(out)
+    runs = dict(iter(heat_rows.groupby(list(CASE)))) if len(heat_rows) else {}
+    for key, g in stab.groupby(list(CASE), sort=True):
+        g = g.sort_values("h", ascending=False)
+        finest = g.iloc[-1]
+        row = dict(zip(CASE, key)) | {
+            "max_real": finest.get("max_real", math.nan),
+            "dt_max_h2": finest.get("dt_max_h2", math.nan),
+            "n_null": finest.get("n_null", math.nan), "n_levels": len(g)}
+        h = runs.get(key, pd.DataFrame(columns=["scheme", "h", "unstable"]))
+        if len(h):
+            row["unstable_runs"] = ", ".join(
+                sc for sc, d in h.groupby("scheme", sort=False) if d.unstable.any()) or "none"
+        cn = h[h.scheme == "crank-nicolson"].sort_values("h", ascending=False)
+        if len(cn):
+            row["err_T"] = float(cn.err_T_all.iloc[-1])
+            fit = analysis.classify(cn.h, cn.err_T_all, ref_err=cn.ref_err_T_all, rules=rules)
+            row["order_T"], row["evidence"] = fit.order, fit.verdict
+        if (g.status != "ok").any():
+            verdict = "failed"
+        elif (g.n_right > 0).any() or h.unstable.astype(bool).any():
+            verdict = "unstable"
+        elif not len(cn):
+            verdict = "stable"
+        else:
+            verdict = {"consistent": "convergent", "saturated": "inconsistent",
+                       "inconsistent": "inconsistent", "flat": "inconsistent",
+                       "divergent": "inconsistent"}.get(row["evidence"], row["evidence"])
+        out.append(row | {"verdict": verdict})
+    return pd.DataFrame(out)

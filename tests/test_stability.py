@@ -1,0 +1,187 @@
+"""Stability: operator spectra (sphverify.stability) and heat time stepping (sphverify.heat).
+
+A treatment built to be unstable is found so by the spectrum and by the time stepping, a stable
+one is not; implicit stepping with the odd mirror converges to the FEM heat reference at the
+orders of docs/theory.md §10.4 in space and in time; a scene asks for all of it by
+``[study] stability`` and nothing is computed unless it asks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.sparse as sp
+
+import sphverify as sv
+from sphverify import boundary, heat, stability, study
+from sphverify.analysis import fit_power_law
+from sphverify.scene import SceneError
+
+EXACT = "exp(-t)*cos(2*x + 0.3) + 0.5*x*x + t"     # u, u_x, u_xx nonzero at both walls
+FAST = "exp(-4*t)*cos(2*x + 0.3) + 0.5*x*x"         # a time error that dominates
+
+
+def _heat_scene(make_scene_dict, treatments, h=(0.1, 0.05, 0.025), exact=EXACT, time=0.1,
+                **fem):
+    return sv.scene_from_dict(make_scene_dict(
+        field={"kind": "heat", "exact": exact, "time": time, "u": None, "degree": 2,
+               "mesh_size": 0.0125, **fem},
+        discretization={"h": list(h), "h_over_eps": 3.0, "kernels": ["wendland-c4"]},
+        study={"operators": ["laplacian/morris"], "treatments": treatments,
+               "stability": ["laplacian/morris"]}))
+
+
+@pytest.fixture
+def over_reflecting():
+    """A mirror whose wall term is three times too strong: u_g = 3 u_i - 2 g (|b| = 3 > 1,
+    docs/theory.md §10.1: a positive eigenvalue)."""
+    name = "test-over-reflecting"
+
+    def rule(face, pre, a, b, g, dn):
+        return 3.0 * a - 2.0 * g, 3.0 * b
+
+    t = sv.register_treatment(boundary.Treatment(name, "u_g = 3 u_i - 2 g", ghosts=True,
+                                                 rule=rule))
+    yield t.name
+    boundary.TREATMENTS.pop(name, None)
+
+
+def test_an_unstable_treatment_is_unstable_in_the_spectrum_and_in_time(make_scene_dict,
+                                                                       over_reflecting):
+    scene = _heat_scene(make_scene_dict, [over_reflecting, "ghost-antisymmetric"])
+    result = sv.run(scene)
+    spec, runs = result.stability, result.heat
+    bad, good = spec.treatment == over_reflecting, spec.treatment == "ghost-antisymmetric"
+    assert (spec[bad].n_right > 0).all() and (spec[bad].max_real > 0).all()
+    assert (spec[bad].dt_max == 0).all()
+    assert (spec[good].n_right == 0).all() and (spec[good].max_real < 0).all()
+    # the runs: forward Euler and Crank-Nicolson amplify (|R(z)| > 1 for z > 0); backward
+    # Euler damps a positive eigenvalue once dt lambda > 2 (§10.2), so it is not asked
+    for scheme in ("explicit", "crank-nicolson"):
+        r = runs[(runs.treatment == over_reflecting) & (runs.scheme == scheme)]
+        assert r.unstable.all() and (r.growth > heat.GROWTH_LIMIT).all(), scheme
+    assert not runs[runs.treatment == "ghost-antisymmetric"].unstable.any()
+    assert (runs[runs.treatment == "ghost-antisymmetric"].growth <= 1.0 + 1e-12).all()
+    v = stability.verdicts(spec, runs).set_index("treatment").verdict
+    assert v[over_reflecting] == "unstable" and v["ghost-antisymmetric"] == "convergent"
+
+
+def test_an_overflow_is_a_row_that_says_so():
+    """A run that overflows stops and says so, instead of carrying NaN to T."""
+    M = sp.identity(5, format="csr") * 1e300
+    u, growth, done, status = heat.theta_steps(M, lambda t: np.zeros(5), np.ones(5), 1.0,
+                                               100, 0.0)
+    assert growth == np.inf and done < 100 and "not finite" in status
+
+
+def test_crank_nicolson_with_the_odd_mirror_converges_at_order_two_in_space(make_scene_dict):
+    """§10.4: the odd mirror's O(1) Laplacian error in the band (§4.5) is an O(h^2) error of
+    the solution; with dt ~ h, Crank-Nicolson's O(dt^2) keeps it."""
+    scene = _heat_scene(make_scene_dict, ["ghost-antisymmetric"],
+                        h=(0.1, 0.05, 0.025, 0.0125))
+    runs = sv.run(scene).heat
+    cn = runs[runs.scheme == "crank-nicolson"].sort_values("h", ascending=False)
+    assert (cn.err_T_all > 10 * cn.ref_err_T_all).all()
+    p, _ = fit_power_law(cn.h, cn.err_T_all)
+    assert p == pytest.approx(2.0, abs=0.15)
+    assert (cn.err_T_band == cn.err_T_all).all()     # the wall's band carries the largest error
+
+
+@pytest.mark.parametrize("scheme, order", [("backward-euler", 1.0), ("crank-nicolson", 2.0)])
+def test_implicit_steps_converge_in_time_at_their_order(make_scene_dict, scheme, order):
+    """At a fixed fine h, the error at T against the FEM reference falls with dt like dt
+    (backward Euler) and dt^2 (Crank-Nicolson) while the time error dominates."""
+    h = 0.0125
+    scene = _heat_scene(make_scene_dict, ["ghost-antisymmetric"], h=(h, 2 * h), exact=FAST,
+                        time=0.5, dt=0.5 / 1024)
+    setup = study.prepare(scene, "wendland-c4", h, h / 3.0)
+    space = heat.SpaceTime(FAST, 1)
+    reference = study.reference(scene)
+    steps = (4, 8, 16) if scheme == "backward-euler" else (2, 4, 8)
+    rows = [heat.heat_row(setup, "ghost-antisymmetric", "morris", space, 0.5, scheme,
+                          reference, False, 0.0, 1.0, 1.0, h, steps=n) for n in steps]
+    err = np.array([r["err_T_all"] for r in rows])
+    assert (err > 10 * np.array([r["ref_err_T_all"] for r in rows])).all()
+    p, _ = fit_power_law(0.5 / np.array(steps), err)
+    assert p == pytest.approx(order, abs=0.15)
+
+
+def test_truncation_is_stable_but_its_heat_solution_does_not_converge(make_scene_dict):
+    """Stable but inconsistent must be visible as such: truncation's Laplacian sees no wall
+    data (c = 0, a null space of constants, §10.1), so its solution misses the walls' values."""
+    result = sv.run(_heat_scene(make_scene_dict, ["truncation"]))
+    spec = result.stability
+    assert (spec.n_right == 0).all() and (spec.n_null == 1).all()
+    v = stability.verdicts(spec, result.heat).iloc[0]
+    assert v.verdict == "inconsistent" and v.err_T > 0.1
+
+
+def test_dense_and_sparse_spectra_agree(make_scene_dict):
+    scene = sv.scene_from_dict(make_scene_dict(
+        2, discretization={"h": [0.1, 0.05], "h_over_eps": 2.0},
+        study={"treatments": ["shepard", "ghost-symmetric"]}))
+    setup = study.prepare(scene, "wendland-c2", 0.1, 0.05)
+    for treatment in ("shepard", "ghost-symmetric"):
+        M, _ = stability.operator_matrix(setup, treatment, "laplacian/morris")
+        dense, sparse = stability.spectrum(M), stability.spectrum(M, dense_max=0)
+        assert dense["method"].startswith("dense") and sparse["method"].startswith("arpack")
+        for key in ("spectral_radius", "dt_max", "min_abs"):
+            assert sparse[key] == pytest.approx(dense[key], rel=1e-6), (treatment, key)
+        for key in ("n_right", "n_null", "symmetric"):
+            assert sparse[key] == dense[key], (treatment, key)
+        assert dense["abscissa"] >= dense["max_real"] - 1e-9 * dense["spectral_radius"]
+
+
+def test_a_matrix_with_a_nan_is_a_failed_row():
+    M = sp.csr_matrix(np.array([[1.0, np.nan, 0], [0, 1.0, 0], [0, 0, 1.0]]))
+    assert stability.spectrum(M)["status"].startswith("failed: the matrix has non-finite")
+
+
+def test_nothing_is_computed_unless_a_scene_asks(make_scene_dict, monkeypatch, tmp_path):
+    calls = []
+    monkeypatch.setattr(stability, "spectrum", lambda *a, **k: calls.append(1))
+    result = sv.run(sv.scene_from_dict(make_scene_dict(
+        study={"operators": ["laplacian/morris"], "treatments": ["truncation"]})))
+    assert result.stability.empty and result.heat.empty and not calls
+    sv.write_report(result, tmp_path, figures=False)
+    assert not (tmp_path / "stability.csv").exists()
+    assert "## Stability" not in (tmp_path / "report.md").read_text()
+
+
+def test_stability_csv_and_the_report_section(make_scene_dict, tmp_path):
+    scene = sv.scene_from_dict(make_scene_dict(
+        study={"operators": ["laplacian/morris"], "treatments": ["truncation", "shepard"],
+               "stability": ["laplacian/morris", "divgrad/difference"]}))
+    result = sv.run(scene)
+    sv.write_report(result, tmp_path, figures=False)
+    table = pd.read_csv(tmp_path / "stability.csv")
+    for c in ("scene", "kernel", "operator", "variant", "treatment", "level", "h", "eps", "n",
+              "max_real", "spectral_radius", "n_right", "method"):
+        assert c in table, c
+    assert len(table) == 2 * 2 * len(scene.levels)     # targets x treatments x resolutions
+    assert (table.status == "ok").all()
+    assert (table.heat == "the field is not a heat problem").all()
+    assert not (tmp_path / "heat.csv").exists()
+    text = (tmp_path / "report.md").read_text()
+    assert "## Stability" in text and "### Spectra" in text and "### Heat runs" not in text
+
+
+@pytest.mark.parametrize("value, message", [
+    (["gradient/standard"], r"study.stability\[0\]: 'gradient/standard' is no stability"),
+    (["laplacian/nope"], r"study.stability\[0\]: unknown operator 'laplacian/nope'"),
+    (["divgrad"], r"study.stability\[0\]: 'divgrad' is no stability target"),
+    ([1], r"study.stability\[0\]: expected a string"),
+    (["laplacian/morris", "laplacian/morris"], r"study.stability\[1\]: .* is given twice"),
+    ("laplacian/morris", r"study.stability: expected list"),
+])
+def test_bad_stability_entries_are_one_line_errors(make_scene_dict, value, message):
+    with pytest.raises(SceneError, match=message):
+        sv.scene_from_dict(make_scene_dict(study={"stability": value}))
+
+
+def test_mixed_walls_are_not_stepped(make_scene_dict):
+    scene = sv.scene_from_dict(make_scene_dict(
+        field={"kind": "heat", "exact": EXACT, "time": 0.1, "u": None,
+               "neumann": {"right": "-2*exp(-t)*sin(2.3) + 1"}, "dirichlet": {"left": EXACT}},
+        study={"stability": ["laplacian/morris"]}))
+    assert "a ghost rule per wall" in heat.applicable(scene)
