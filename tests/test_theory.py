@@ -1035,3 +1035,211 @@ def test_8_4_mps_laplacian_on_jittered_particles_grows_like_one_over_l0():
     assert rms[0] > 1.0                                     # O(1/l0), not small
     assert rms[1] / rms[0] == pytest.approx(2.0, rel=0.02)
     assert rms[2] / rms[1] == pytest.approx(2.0, rel=0.01)
+
+
+# ================================================================================================
+# §10  Stability of the closed operators
+# ================================================================================================
+def _box_particles(d: int, n: int, jitter: float = 0.0, seed: int = 0):
+    """Cell centres of [0, 1]^d, n per axis, moved by U(-jitter eps, jitter eps)."""
+    eps = 1.0 / n
+    ax = (np.arange(n) + 0.5) * eps
+    x = np.stack(np.meshgrid(*([ax] * d), indexing="ij"), -1).reshape(-1, d)
+    return x + jitter * eps * np.random.default_rng(seed).uniform(-1, 1, x.shape), eps
+
+
+def _mirrors(x: np.ndarray, radius: float) -> list[tuple[np.ndarray, int, np.ndarray]]:
+    """(images, reflections, sources) for every combination of the walls of [0, 1]^d within
+    ``radius``: per axis none, x -> -x or x -> 2 - x (two at a corner of a square)."""
+    out = []
+    for combo in np.ndindex(*([3] * x.shape[1])):      # per axis: 0 none, 1 lower, 2 upper
+        if not any(combo):
+            continue
+        y, near = x.copy(), np.ones(len(x), bool)
+        for a, c in enumerate(combo):
+            if c:
+                near &= (x[:, a] if c == 1 else 1.0 - x[:, a]) < radius
+                y[:, a] = -x[:, a] if c == 1 else 2.0 - x[:, a]
+        out.append((y[near], sum(1 for c in combo if c), np.flatnonzero(near)))
+    return out
+
+
+def _morris_matrix(name: str, x: np.ndarray, eps: float, h: float, b: float | None,
+                   shepard: bool = False) -> np.ndarray:
+    """The Morris Laplacian on the particles of [0, 1]^d, dense: fluid pairs, and with b the
+    mirror ghosts u_g = b^k u_s (k reflections; b = None: no ghosts), rows divided by gamma_i
+    (fluid only) for Shepard. Built from the definitions (§1.1, §10.1), not by the harness."""
+    d = x.shape[1]
+    R = _radius(name) * h
+    K, w = _kfun(name, d), _w(name, d)
+    V = eps**d
+
+    def coef(a, y):
+        r = np.linalg.norm(a[:, None, :] - y[None, :, :], axis=2)
+        c = 2 * V * K(r / h) / h ** (d + 2)
+        return np.where((r < R) & (r > 0), c, 0.0), r
+    C, r = coef(x, x)
+    M = C - np.diag(C.sum(axis=1))
+    if b is not None:
+        for y, k, s in _mirrors(x, R):
+            Cg, _ = coef(x, y)
+            M -= np.diag(Cg.sum(axis=1))
+            np.add.at(M.T, s, (b**k) * Cg.T)
+    if shepard:
+        gamma = (V * w(r / h) / h**d * (r < R)).sum(axis=1)
+        M = M / gamma[:, None]
+    return M
+
+
+@pytest.mark.parametrize("d, n, jitter", [(1, 40, 0.3), (2, 12, 0.0), (2, 12, 0.3)])
+def test_10_1_gershgorin_symmetry_and_null_space_of_the_morris_laplacian(d, n, jitter):
+    x, eps = _box_particles(d, n, jitter, seed=3)
+    h = 2.2 * eps
+    for rule, b, null in (("truncation", None, 1), ("symmetric", 1.0, 1), ("constant", 0.0, 0),
+                          ("antisymmetric", -1.0, 0)):
+        M = _morris_matrix("wendland-c2", x, eps, h, b)
+        assert np.abs(M - M.T).max() <= 1e-12 * np.abs(M).max(), rule     # symmetric
+        lam = np.linalg.eigvalsh(M)
+        rho = np.abs(lam).max()
+        assert lam.max() <= 1e-10 * rho, rule                            # NSD
+        assert int((np.abs(lam) <= 1e-8 * rho).sum()) == null, rule
+    S = _morris_matrix("wendland-c2", x, eps, h, None, shepard=True)     # D^-1 L
+    lam = np.linalg.eigvals(S)
+    rho = np.abs(lam).max()
+    assert np.abs(lam.imag).max() <= 1e-9 * rho and lam.real.max() <= 1e-10 * rho
+    assert np.abs(S - S.T).max() > 1e-6 * np.abs(S).max()               # not symmetric
+
+
+def test_10_1_an_over_reflecting_mirror_has_a_positive_eigenvalue():
+    lams = []
+    for n in (20, 40, 80):
+        x, eps = _box_particles(1, n)
+        M = _morris_matrix("wendland-c2", x, eps, 2.2 * eps, 3.0)
+        one = np.ones(n)
+        quotient = one @ M @ one / n
+        lam = np.linalg.eigvalsh(0.5 * (M + M.T))
+        assert quotient > 0 and lam.max() >= quotient * (1 - 1e-12)
+        lams.append(lam.max())
+    ratios = np.array(lams[1:]) / np.array(lams[:-1])
+    np.testing.assert_allclose(ratios, 4.0, rtol=0.02)                  # ~ 1/h^2
+
+
+def _symbol_radius(name: str, rho: float) -> float:
+    """rho h^2 of the Morris Laplacian on the 1-D periodic lattice (h = 1): the largest of
+    2 sum_j eps K(x_j)(1 - cos k x_j) over k in [0, pi rho]."""
+    g = _lattice(1, rho, _radius(name))[:, 0]
+    kv = np.linspace(0.0, np.pi * rho, 20001)
+    weights = _kfun(name, 1)(np.abs(g)) / rho
+    return float((2 * (weights[None, :] * (1 - np.cos(kv[:, None] * g[None, :]))).sum(1)).max())
+
+
+@pytest.mark.parametrize("name, d", [(n, d) for n in ("cubic", "quintic", "wendland-c2",
+                                                      "wendland-c4", "wendland-c6")
+                                     for d in (1, 2, 3)])
+def test_10_2_fourier_transform_of_k_is_not_negative(name, d):
+    from scipy.special import j0, spherical_jn
+
+    K, R = _kfun(name, d), _radius(name)
+    kernel = {1: lambda r, s: 2 * np.cos(s * r), 2: lambda r, s: 2 * PI * r * j0(s * r),
+              3: lambda r, s: 4 * PI * r * r * spherical_jn(0, s * r)}[d]
+    values = [quad(lambda r, s=s: float(K(r)) * kernel(r, s), 0.0, R, limit=400,
+                   points=_knots(name) or None)[0] for s in np.linspace(0.0, 40.0, 161)]
+    kappa0 = _num(MOMENTS[(name, d)][4])
+    assert values[0] == pytest.approx(kappa0, rel=1e-9)
+    assert min(values) >= -1e-9 * kappa0
+
+
+@pytest.mark.parametrize("name", ["cubic", "wendland-c2", "wendland-c4", "quintic"])
+def test_10_2_explicit_limit_tends_to_one_over_kappa0(name):
+    kappa0 = _num(MOMENTS[(name, 1)][4])
+    for rho in (3.0, 5.0):                 # the bound: rho h^2 <= 4 sum_(j != i) V K_ij
+        g = _lattice(1, rho, _radius(name))[:, 0]
+        assert _symbol_radius(name, rho) <= 4 * float(np.sum(_kfun(name, 1)(np.abs(g)))) / rho
+    assert 2.0 / _symbol_radius(name, 16.0) == pytest.approx(1.0 / kappa0, rel=1e-2)
+
+
+def test_10_2_stability_functions_of_the_theta_schemes():
+    def R(theta, z):
+        return (1 + (1 - theta) * z) / (1 - theta * z)
+    z_pos = np.linspace(0.01, 50.0, 500)
+    assert (np.abs(R(0.5, z_pos)) > 1).all()                          # CN shows Re z > 0
+    assert (np.abs(R(1.0, z_pos[z_pos > 2])) < 1).all()               # BE hides dt lambda > 2
+    assert (np.abs(R(1.0, z_pos[z_pos < 2])) > 1).all()
+    y = np.linspace(-50.0, 50.0, 101)
+    np.testing.assert_allclose(np.abs(R(0.5, 1j * y)), 1.0, rtol=1e-14)
+    z_neg = -z_pos
+    assert (np.abs(R(0.5, z_neg)) < 1).all() and (np.abs(R(1.0, z_neg)) < 1).all()
+    assert (np.abs(R(0.0, z_neg)) <= 1)[z_pos <= 2].all() and (np.abs(R(0.0, z_neg)) > 1)[
+        z_pos > 2].all()                                              # explicit: dt <= 2/rho
+
+
+def test_10_3_divgrad_annihilates_the_alternating_modes():
+    name, n = "wendland-c2", 12
+    eps, h = 1.0 / n, 2.0 / n                                         # h/eps = 2
+    ax = (np.arange(n) + 0.5) * eps
+    x = np.stack(np.meshgrid(ax, ax, indexing="ij"), -1).reshape(-1, 2)
+    z = x[:, None, :] - x[None, :, :]
+    z -= np.round(z)                                                  # periodic unit square
+    r = np.linalg.norm(z, axis=2)
+    inside = (r > 0) & (r < _radius(name) * h)
+    dW = np.where(inside, _dw(name, 2)(r / h) / h**3, 0.0)
+    grad = dW[..., None] * z / np.where(r > 0, r, 1.0)[..., None] * eps**2   # V grad_i W_ij
+    idx = np.arange(n)
+    modes = [np.outer((-1.0) ** (s1 * idx), (-1.0) ** (s2 * idx)).ravel()
+             for s1 in (0, 1) for s2 in (0, 1)]
+    Kmat = np.where(inside, _kfun(name, 2)(r / h) / h**4, 0.0) * eps**2
+    for u in modes:
+        for sign in (-1.0, 0.0, 1.0):                                 # difference, standard, sym
+            G = np.einsum("ija,j->ia", grad, u) + sign * u[:, None] * grad.sum(axis=1)
+            assert np.abs(G).max() <= 1e-12 * np.abs(grad).sum(axis=1).max()
+        lap = 2 * (Kmat @ u - Kmat.sum(axis=1) * u)
+        if u.std() > 0:                                               # the Morris Laplacian sees it
+            odd = np.abs(u[None, :] - u[:, None]) > 0
+            np.testing.assert_allclose(lap, -4 * (Kmat * odd).sum(axis=1) * u, rtol=1e-12)
+            assert np.abs(lap).min() > 0
+
+
+def _heat_1d(name: str, n: int, b: float, steps: int) -> float:
+    """Crank-Nicolson for u_t = u_xx + f on [0, 1] with the Morris Laplacian and mirror ghosts
+    u_g = b u_s + (1 - b) g (b = -1: 2g - u_s; b = 0: g), cell-centred particles at h = 3 eps;
+    the max error at T against the exact u = exp(-t) cos(2x + 0.3) + x^2/2 + t."""
+    T, eps = 0.1, 1.0 / n
+    h = 3 * eps
+    x = (np.arange(n) + 0.5) * eps
+
+    def u(x, t):
+        return np.exp(-t) * np.cos(2 * x + 0.3) + 0.5 * x * x + t
+
+    def f(x, t):
+        return 3 * np.exp(-t) * np.cos(2 * x + 0.3)
+    K = _kfun(name, 1)
+    R = _radius(name) * h
+
+    def c(a, y):
+        r = np.abs(a[:, None] - y[None, :])
+        return np.where((r > 0) & (r < R), 2 * eps * K(r / h) / h**3, 0.0)
+    C = c(x, x)
+    M = C - np.diag(C.sum(1))
+    ghosts = [(-x, 0.0), (2.0 - x, 1.0)]                               # images, wall
+    for y, _ in ghosts:
+        Cg = c(x, y)
+        M += b * Cg - np.diag(Cg.sum(1))
+
+    def data(t):
+        return sum(c(x, y) @ np.full(n, (1 - b) * u(wall, t)) for y, wall in ghosts) + f(x, t)
+    dt = T / steps
+    eye = np.eye(n)
+    A, B = eye - 0.5 * dt * M, eye + 0.5 * dt * M
+    v = u(x, 0.0)
+    for k in range(steps):
+        v = np.linalg.solve(A, B @ v + 0.5 * dt * (data(k * dt) + data((k + 1) * dt)))
+    return float(np.abs(v - u(x, T)).max())
+
+
+def test_10_4_heat_orders_of_the_odd_and_the_constant_mirror():
+    ns = np.array([30, 60, 120, 240])
+    hs = 3.0 / ns
+    for b, order in ((-1.0, 2.0), (0.0, 1.0)):
+        err = np.array([_heat_1d("wendland-c4", n, b, n // 3) for n in ns])   # dt ~ h
+        p = np.polyfit(np.log(hs[-3:]), np.log(err[-3:]), 1)[0]
+        assert p == pytest.approx(order, abs=0.15), (b, err)
