@@ -185,3 +185,44 @@ def test_mixed_walls_are_not_stepped(make_scene_dict):
                "neumann": {"right": "-2*exp(-t)*sin(2.3) + 1"}, "dirichlet": {"left": EXACT}},
         study={"stability": ["laplacian/morris"]}))
     assert "a ghost rule per wall" in heat.applicable(scene)
+
+
+@pytest.mark.parametrize("treatment, null", [("truncation", 1), ("shepard", 1),
+                                             ("ghost-symmetric", 1), ("ghost-constant", 0),
+                                             ("ghost-antisymmetric", 0)])
+def test_the_morris_laplacian_of_every_treatment_is_stable(make_scene_dict, treatment, null):
+    """docs/theory.md §10.1, measured by the harness on a jittered square with corners."""
+    scene = sv.scene_from_dict(make_scene_dict(
+        2, discretization={"h": [0.1, 0.05], "h_over_eps": 2.2, "lattice": "jittered",
+                           "jitter": 0.3, "seed": 4},
+        study={"treatments": [treatment]}))
+    setup = study.prepare(scene, "wendland-c2", 0.1, scene.levels[0].eps)
+    M, _ = stability.operator_matrix(setup, treatment, "laplacian/morris")
+    r = stability.spectrum(M)
+    assert r["status"] == "ok" and r["n_right"] == 0 and r["n_null"] == null
+    assert r["symmetric"] == (treatment != "shepard")
+
+
+def test_div_grad_has_the_alternating_null_modes_on_a_periodic_lattice(make_scene_dict):
+    """§10.3: 2^d = 4 null vectors in 2-D, for every gradient form; the Morris Laplacian 1."""
+    scene = sv.scene_from_dict(make_scene_dict(
+        2, domain={"kind": "rectangle", "bounds": [[0.0, 1.0], [0.0, 1.0]], "periodic": True},
+        field={"u": "sin(2*pi*x)*cos(2*pi*y)"},
+        discretization={"h": [1 / 6, 1 / 12], "h_over_eps": 2.0},
+        study={"treatments": ["none"]}))
+    setup = study.prepare(scene, "wendland-c2", 1 / 6, 1 / 12)
+    for target, null in (("divgrad/difference", 4), ("divgrad/standard", 4),
+                         ("divgrad/corrected", 4), ("laplacian/morris", 1)):
+        M, _ = stability.operator_matrix(setup, "none", target)
+        assert stability.spectrum(M)["n_null"] == null, target
+
+
+def test_the_explicit_limit_is_one_over_kappa0(make_scene_dict):
+    """§10.2: dt_max / h^2 -> 1/kappa0 (wendland-c4 in 1-D: kappa0 = 7/2) at a large ratio."""
+    scene = sv.scene_from_dict(make_scene_dict(
+        domain={"kind": "interval", "bounds": [0.0, 1.0], "periodic": True},
+        field={"u": "sin(2*pi*x)"}, study={"treatments": ["none"]},
+        discretization={"h": [0.05, 0.025], "h_over_eps": 8.0, "kernels": ["wendland-c4"]}))
+    setup = study.prepare(scene, "wendland-c4", 0.05, 0.05 / 8)
+    row = stability.spectrum_row(setup, 0.05, "none", "laplacian/morris", False)
+    assert row["dt_max_h2"] == pytest.approx(2.0 / 7.0, rel=1e-3)
