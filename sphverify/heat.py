@@ -14,8 +14,9 @@ is forward Euler (``explicit``, theta = 0) at :data:`EXPLICIT_FRACTION` of the s
 limit dt_max (docs/theory.md §10.2), backward Euler (theta = 1) or Crank-Nicolson (theta = 1/2)
 with ``ceil(L / h)`` steps (L the domain's largest extent: dt ~ h, so the time error is O(h)
 for backward Euler and O(h^2) for Crank-Nicolson), factorised once. The error at the final time
-T is taken against the FEM heat reference (``[field] kind = "heat"``), whose own error estimate
-covers its space and its time error (three solves, h and dt refined together).
+T is taken against the FEM heat reference of the scene's ``[study] heat`` table (the keys of
+``fem.ReferenceProblem``, on the scene's domain), whose own error estimate covers its space and
+its time error (three solves, h and dt refined together).
 
 The wall data, the source and the initial value come from the problem's ``exact`` solution in x
 and t (the source u_t - lap u unless ``f`` is given), as the FEM reference takes them.
@@ -41,7 +42,7 @@ from . import boundary, operators, study
 from .fields import parse_expression
 
 __all__ = ["SCHEMES", "THETA", "EXPLICIT_FRACTION", "GROWTH_LIMIT", "SpaceTime", "Snapshot",
-           "applicable", "theta_steps", "default_steps", "heat_row"]
+           "problem_of", "theta_steps", "default_steps", "heat_row"]
 
 SCHEMES = ("explicit", "backward-euler", "crank-nicolson")
 THETA = {"explicit": 0.0, "backward-euler": 1.0, "crank-nicolson": 0.5}
@@ -113,22 +114,28 @@ class SpaceTime:
         return Snapshot(self, float(t))
 
 
-def applicable(scene) -> str | None:
-    """Why a scene's heat problem cannot be stepped with its treatments, or None. The ghost
-    rules take one kind of wall data (``[field] boundary``): a problem whose walls are of
-    both kinds needs a rule per wall."""
-    if scene.field["kind"] != "heat":
-        return "the field is not a heat problem"
-    p = scene.field["problem"]
-    if p.get("exact") is None or "t" not in str(p["exact"]):
-        return "time stepping takes its wall data from an exact solution in x and t"
-    neumann = scene.field["boundary"] == "neumann"
-    kinds = {"dirichlet": p.get("dirichlet") is not None or p.get("neumann") is None,
-             "neumann": p.get("neumann") is not None, "robin": p.get("robin") is not None}
-    wanted = "neumann" if neumann else "dirichlet"
-    if any(v for k, v in kinds.items() if k != wanted) or isinstance(p.get(wanted), dict):
-        return "walls of more than one kind need a ghost rule per wall"
-    return None
+def problem_of(table: dict, domain: dict, dim: int, boundary_kind: str):
+    """The FEM heat problem of a scene's ``[study] heat`` table (the ``fem.ReferenceProblem``
+    keys) on the scene's domain. ValueError (one line) when the treatments cannot step it: no
+    exact solution in x and t to take the wall data from, or walls of more than one kind (the
+    ghost rules take one kind of wall data, ``[field] boundary``: that needs a rule per wall).
+    """
+    from .fem import ReferenceProblem
+    from .scene import fem_domain
+
+    exact = table.get("exact")
+    if not isinstance(exact, str) or _T not in parse_expression(exact, dim, True).free_symbols:
+        raise ValueError("needs 'exact', a solution in x and t: the wall data, the source and "
+                         "the initial value of the time stepping")
+    other = "dirichlet" if boundary_kind == "neumann" else "neumann"
+    mine = table.get(boundary_kind)
+    if table.get(other) is not None or table.get("robin") is not None or (
+            boundary_kind == "neumann" and not (isinstance(mine, str) or (
+                isinstance(mine, dict) and "*" in mine))):
+        raise ValueError(f"every wall must carry {boundary_kind} data ([field] boundary = "
+                         f"'{boundary_kind}'): walls of more than one kind need a ghost rule "
+                         "per wall")
+    return ReferenceProblem(kind="heat", domain=fem_domain(domain), **table)
 
 
 def theta_steps(M: sp.csr_matrix, data, u0: np.ndarray, T: float, steps: int, theta: float,

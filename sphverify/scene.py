@@ -14,7 +14,8 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
                       eps (a list, with a single h); lattice, jitter, seed
     [study]           operators ("gradient": every variant, "gradient/difference": one),
                       treatments, levels = ["discrete", "continuous"]?, quadrature?,
-                      two_scale?, stability? (["laplacian/morris", "divgrad/difference"])
+                      two_scale?, stability? (["laplacian/morris", "divgrad/difference"]),
+                      heat? (a fem.ReferenceProblem heat table: exact in x and t, time, ...)
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ class Scene:
     formulations: tuple[str, ...] = ("discrete",)
     quadrature: int = 16
     two_scale: bool = False   # measure the two-scale map of the band (sphverify.twoscale)
-    stability: tuple[str, ...] = ()   # operator spectra (and heat stepping): sphverify.stability
+    stability: tuple[str, ...] = ()   # operator spectra: sphverify.stability
+    heat: dict | None = None          # a heat problem to step (fem.ReferenceProblem.to_dict())
     lattice: str = "cartesian"
     jitter: float = 0.0
     seed: int = 0
@@ -355,6 +357,26 @@ def _stability(names: list) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _heat(table: dict | None, stability: tuple[str, ...], domain: dict, dim: int,
+          boundary_kind: str) -> dict | None:
+    """``[study] heat``: the heat problem the scene's Laplacians step in time (sphverify.heat)."""
+    if table is None:
+        return None
+    from .fem import FEMError
+    from .heat import problem_of
+
+    if not any(s.startswith("laplacian/") for s in stability):
+        _fail("study.heat", "steps a Laplacian: name one in study.stability")
+    if any(domain.get("periodic", [])):
+        _fail("study.heat", "its FEM reference needs a domain without periodic axes")
+    _check_keys(table, FEM_KEYS - {"velocity", "exact_velocity", "exact_pressure"},
+                "study.heat")
+    try:
+        return problem_of(table, domain, dim, boundary_kind).to_dict()
+    except (FEMError, FieldError, ValueError, TypeError) as e:
+        _fail("study.heat", str(e).splitlines()[0])
+
+
 def _levels(t: dict) -> tuple[list[Level], str]:
     h = _floats(_get(t, "h", (list, int, float), "discretization"), "discretization.h")
     paths = [k for k in ("h_over_eps", "eps_exponent", "eps") if k in t]
@@ -507,7 +529,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     _check_resolved(domain, levels, lattice, lo, hi)
     study = data["study"]
     _check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
-                        "stability"}, "study")
+                        "stability", "heat"}, "study")
     formulations = _get(study, "levels", list, "study", ["discrete"])
     for i, lv in enumerate(formulations):
         if lv not in ("discrete", "continuous"):
@@ -557,11 +579,13 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         _fail("study.two_scale", "the two-scale map needs an interval, rectangle or box with a "
                                  "wall, the discrete level, and a path that refines h")
     stability = _stability(_get(study, "stability", list, "study", []))
+    heat = _heat(_get(study, "heat", dict, "study", None), stability, domain, dim,
+                 fld["boundary"])
     return Scene(name=name, dim=dim, domain=domain, field=fld, kernels=tuple(kernels),
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(formulations),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
-                 two_scale=two_scale, stability=stability,
+                 two_scale=two_scale, stability=stability, heat=heat,
                  description=_get(data, "description", str, "", ""),
                  source=_portable(data, domain))
 

@@ -213,22 +213,21 @@ def _extent(domain) -> float:
 
 def run_task(task: dict) -> tuple[list[dict], list[dict]]:
     """The stability rows of one (scene, kernel, resolution) -- every asked target under every
-    treatment of the scene -- and, when the field is a heat problem that the treatments can
-    step, the heat rows of every Laplacian target, treatment and scheme (sphverify.heat)."""
+    treatment of the scene -- and, when the scene has a heat problem (``[study] heat``), the
+    heat rows of every scalar Laplacian target, treatment and scheme (sphverify.heat)."""
     from . import heat
+    from .fem import ReferenceProblem, solve_reference
     from .scene import scene_from_dict
 
     scene = scene_from_dict(task["scene"])
     level = scene.levels[task["resolution"]]
     setup = study.prepare(scene, task["kernel"], level.h, level.eps)
     neumann = scene.field["boundary"] == "neumann"
-    why_not = heat.applicable(scene)
-    space = reference = None
-    if why_not is None:
-        problem = scene.field["problem"]
-        space = heat.SpaceTime(problem["exact"], scene.dim, problem.get("f"),
-                               problem.get("initial"))
-        reference = study.reference(scene)
+    problem = space = reference = None
+    if scene.heat is not None:
+        problem = ReferenceProblem.from_dict(scene.heat)
+        space = heat.SpaceTime(problem.exact, scene.dim, problem.f, problem.initial)
+        reference = solve_reference(problem)
     rows, heat_rows = [], []
     for target in scene.stability:
         op, variant = parse_target(target)
@@ -239,15 +238,15 @@ def run_task(task: dict) -> tuple[list[dict], list[dict]]:
                     "path": scene.path, "resolution": task["resolution"], "h": level.h,
                     "eps": setup.eps}
             row = spectrum_row(setup, level.h, tname, target, neumann)
-            note = why_not or ("" if steppable else "time stepping takes a scalar Laplacian")
-            rows.append(case | row | {"heat": note or "stepped"})
-            if note or row.get("status") != "ok":
+            stepped = problem is not None and steppable and row.get("status") == "ok"
+            rows.append(case | row | {"heat": "stepped" if stepped else "-"})
+            if not stepped:
                 continue
             for scheme in heat.SCHEMES:
                 heat_rows.append(case | {"n": row["n"]} | heat.heat_row(
-                    setup, tname, variant, space, float(scene.field["problem"]["time"]),
-                    scheme, reference, neumann, row["dt_max"], row["spectral_radius"],
-                    _extent(setup.domain), level.h))
+                    setup, tname, variant, space, float(problem.time), scheme, reference,
+                    neumann, row["dt_max"], row["spectral_radius"], _extent(setup.domain),
+                    level.h))
     return rows, heat_rows
 
 

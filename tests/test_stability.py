@@ -13,7 +13,7 @@ import pytest
 import scipy.sparse as sp
 
 import sphverify as sv
-from sphverify import boundary, heat, stability, study
+from sphverify import boundary, fem, heat, stability, study
 from sphverify.analysis import fit_power_law
 from sphverify.scene import SceneError
 
@@ -24,11 +24,11 @@ FAST = "exp(-4*t)*cos(2*x + 0.3) + 0.5*x*x"         # a time error that dominate
 def _heat_scene(make_scene_dict, treatments, h=(0.1, 0.05, 0.025), exact=EXACT, time=0.1,
                 **fem):
     return sv.scene_from_dict(make_scene_dict(
-        field={"kind": "heat", "exact": exact, "time": time, "u": None, "degree": 2,
-               "mesh_size": 0.0125, **fem},
         discretization={"h": list(h), "h_over_eps": 3.0, "kernels": ["wendland-c4"]},
         study={"operators": ["laplacian/morris"], "treatments": treatments,
-               "stability": ["laplacian/morris"]}))
+               "stability": ["laplacian/morris"],
+               "heat": {"exact": exact, "time": time, "degree": 2, "mesh_size": 0.0125,
+                        **fem}}))
 
 
 @pytest.fixture
@@ -96,7 +96,7 @@ def test_implicit_steps_converge_in_time_at_their_order(make_scene_dict, scheme,
                         time=0.5, dt=0.5 / 1024)
     setup = study.prepare(scene, "wendland-c4", h, h / 3.0)
     space = heat.SpaceTime(FAST, 1)
-    reference = study.reference(scene)
+    reference = fem.solve_reference(fem.ReferenceProblem.from_dict(scene.heat))
     steps = (4, 8, 16) if scheme == "backward-euler" else (2, 4, 8)
     rows = [heat.heat_row(setup, "ghost-antisymmetric", "morris", space, 0.5, scheme,
                           reference, False, 0.0, 1.0, 1.0, h, steps=n) for n in steps]
@@ -160,7 +160,7 @@ def test_stability_csv_and_the_report_section(make_scene_dict, tmp_path):
         assert c in table, c
     assert len(table) == 2 * 2 * len(scene.levels)     # targets x treatments x resolutions
     assert (table.status == "ok").all()
-    assert (table.heat == "the field is not a heat problem").all()
+    assert (table.heat == "-").all()
     assert not (tmp_path / "heat.csv").exists()
     text = (tmp_path / "report.md").read_text()
     assert "## Stability" in text and "### Spectra" in text and "### Heat runs" not in text
@@ -179,12 +179,23 @@ def test_bad_stability_entries_are_one_line_errors(make_scene_dict, value, messa
         sv.scene_from_dict(make_scene_dict(study={"stability": value}))
 
 
-def test_mixed_walls_are_not_stepped(make_scene_dict):
-    scene = sv.scene_from_dict(make_scene_dict(
-        field={"kind": "heat", "exact": EXACT, "time": 0.1, "u": None,
-               "neumann": {"right": "-2*exp(-t)*sin(2.3) + 1"}, "dirichlet": {"left": EXACT}},
-        study={"stability": ["laplacian/morris"]}))
-    assert "a ghost rule per wall" in heat.applicable(scene)
+@pytest.mark.parametrize("heat_table, message", [
+    ({"exact": EXACT, "time": 0.1, "neumann": {"right": "1"}, "dirichlet": {"left": EXACT}},
+     "walls of more than one kind need a ghost rule per wall"),
+    ({"exact": "exp(-x)", "time": 0.1}, "needs 'exact', a solution in x and t"),
+    ({"exact": EXACT}, "a heat problem needs a positive 'time'"),
+    ({"exact": EXACT, "time": 0.1, "bogus": 1}, r"study.heat.bogus: unknown key"),
+])
+def test_bad_heat_problems_are_one_line_errors(make_scene_dict, heat_table, message):
+    with pytest.raises(SceneError, match=message):
+        sv.scene_from_dict(make_scene_dict(
+            study={"stability": ["laplacian/morris"], "heat": heat_table}))
+
+
+def test_a_heat_problem_needs_a_laplacian_to_step(make_scene_dict):
+    with pytest.raises(SceneError, match="study.heat: steps a Laplacian"):
+        sv.scene_from_dict(make_scene_dict(
+            study={"stability": ["divgrad/difference"], "heat": {"exact": EXACT, "time": 1}}))
 
 
 @pytest.mark.parametrize("treatment, null", [("truncation", 1), ("shepard", 1),
