@@ -18,7 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
 
-from . import twoscale
+from . import costs, twoscale
 from .paths import one_line, replace_files, slug, temp_dir
 
 __all__ = ["write_report", "headline", "markdown"]
@@ -134,6 +134,30 @@ def _two_scale(maps: list[dict]) -> list[str]:
     return lines
 
 
+def _costs(results: pd.DataFrame, orders: pd.DataFrame) -> list[str]:
+    """The cost-to-error section: per (scene, kernel, path, level), rows treatment, columns
+    operator/variant, each cell the time to reach 1e-2 and 1e-3 relative error (sphverify.costs)."""
+    table = costs.cost_to_error(results, orders)
+    if table.empty:
+        return []
+    lo, hi = (f"{t:g}" for t in costs.TARGETS)
+    lines = ["## Cost to reach an error", "",
+             f"Run time (set-up, assembly, one evaluation) at which the relative L∞ error of the "
+             f"band (the interior without walls) reaches {lo} · {hi}: interpolated on the "
+             "measured levels, `~` extrapolated along the fitted error-time line of a "
+             "consistent case, `<=` reached at the coarsest level, `never` where the error "
+             "stops above it (sphverify/costs.py).", ""]
+    for (scene, kernel, path, level), g in table.groupby(["scene", "kernel", "path", "level"],
+                                                         sort=True):
+        cells = {}
+        for r in g.to_dict("records"):
+            text = " · ".join(costs.describe(r[f"t_{t}"], r[f"how_{t}"]) for t in (lo, hi))
+            cells.setdefault(r["treatment"], {})[f"{r['operator']}/{r['variant']}"] = text
+        lines += [f"### {one_line(f'{scene} — {kernel}, path {path}, {level}')}", "",
+                  _table(pd.DataFrame(cells).T.sort_index()), ""]
+    return lines
+
+
 def _stability(spectra: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
     """The stability section: a verdict per case, then the spectrum of every level and the
     heat runs (sphverify.stability, sphverify.heat)."""
@@ -179,8 +203,9 @@ def _stability(spectra: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
 def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
              maps: list[dict] | None = None, spectra: pd.DataFrame | None = None,
              runs: pd.DataFrame | None = None) -> str:
-    """The report text: headline tables first, then floors, untrusted cases, the two-scale
-    maps, the stability section and the convergence table of every case."""
+    """The report text: headline tables first, then floors, untrusted cases, the cost to reach
+    an error, the two-scale maps, the stability section and the convergence table of every
+    case."""
     lines = ["# sphverify report", "",
              "Cells: boundary-band L∞ order and verdict · interior (`int`) L∞ order (its verdict "
              "when not consistent); "
@@ -204,6 +229,7 @@ def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
         lines += ["## Cases whose order is not to be trusted", "",
                   _table(worst[CASE + ["region", "norm", "verdict", "pairwise", "evidence"]],
                          index=False), ""]
+    lines += _costs(results, orders)
     lines += _two_scale(maps or [])
     lines += _stability(spectra, runs)
     lines += ["## Convergence tables", "", _convergence(results)]
