@@ -60,11 +60,17 @@ def _scene_path(name: str) -> Path:
     p = Path(name)
     if p.suffix == ".toml" or p.exists():
         return p
-    lib = SCENES / f"{name}.toml"
-    if is_name(name) and lib.exists():
+    lib = SCENES / f"{name}.toml"          # a library name, or folder/name (hard/...)
+    if all(is_name(part) for part in name.split("/")) and lib.exists():
         return lib
-    known = sorted(s.stem for s in SCENES.glob("*.toml") if s.stem != "suite")
+    known = library()
     raise UsageError(f"unknown scene '{name}' (a .toml file, or one of: {', '.join(known)})")
+
+
+def library() -> list[str]:
+    """The scene names of ``reference/scenes``: ``name`` or ``folder/name``."""
+    return sorted(s.relative_to(SCENES).with_suffix("").as_posix()
+                  for s in SCENES.rglob("*.toml") if s.stem != "suite")
 
 
 def suite(name: str = "default") -> list[str]:
@@ -171,9 +177,8 @@ def _list() -> int:
         print(f"  {t.name:20s} {t.description}")
     print("scenes:")
     default = set(suite("default"))
-    for s in sorted(SCENES.glob("*.toml")):
-        if s.stem != "suite":
-            print(f"  {s.stem:24s}{' (default suite)' if s.stem in default else ''}")
+    for s in library():
+        print(f"  {s:24s}{' (default suite)' if s in default else ''}")
     return 0
 
 

@@ -171,7 +171,7 @@ def _stability(spectra: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
             "dt_max_h2", "n_null", "err_T", "order_T", "unstable_runs"]
     lines = ["## Stability", "",
              "The operator on the fluid unknowns with the treatment folded in, M u + c: "
-             "`unstable` when an eigenvalue of M has a positive real part (above 1e-8 of the "
+             "`unstable` when an eigenvalue of M has a positive real part (above 1e-6 of the "
              "spectral radius) at some level or a time-stepping run amplifies a perturbation "
              "more than tenfold; else the heat equation's error at T against the FEM reference "
              "under refinement (Crank-Nicolson): `convergent` at `order_T`, `inconsistent` "

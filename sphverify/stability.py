@@ -10,9 +10,12 @@ unknowns with a treatment folded in is the affine map ``M u + c`` (``study.closu
 * ``spectral_radius`` rho = max |lambda|, and the explicit (forward Euler) step limit
   ``dt_max`` = min over lambda of -2 Re(lambda) / |lambda|^2 (2 / rho for a real spectrum),
   reported also as ``dt_max_h2`` = dt_max / h^2;
-* ``n_right``: eigenvalues with Re(lambda) > TOL rho; ``n_null``: those with |lambda| <= TOL rho
-  (the null space: constants for a Neumann-like closure; for div grad also the lattice's
-  spurious modes, §10.3); ``min_abs``: the smallest |lambda| above that;
+* ``n_right``: eigenvalues with Re(lambda) > RIGHT_TOL rho -- a smaller real part grows a mode by
+  at most e^0.2 over 10^5 explicit steps (dt ~ 2/rho), and is as small as the round-off of a
+  defective eigenvalue of a non-normal M (an m-fold one moves by ~ eps_mach^(1/m) rho); ``n_null``:
+  those with |lambda| <= NULL_TOL rho (the null space: constants for a Neumann-like closure; for
+  div grad also the lattice's alternating modes, §10.3); ``min_abs``: the smallest |lambda|
+  above that;
 * non-normality: the numerical abscissa ``abscissa`` = the largest eigenvalue of (M + M^T)/2,
   the initial growth rate d/dt ||exp(tM)||_2 at t = 0 (Trefethen & Embree 2005, ch. 14; it
   bounds ``max_real`` from above), and, from a full spectrum, Henrici's departure from
@@ -21,7 +24,8 @@ unknowns with a treatment folded in is the affine map ``M u + c`` (``study.closu
 Targets: ``laplacian/<variant>`` (any registered Laplacian) and ``divgrad/<variant>``, the
 pressure Poisson operator as a code builds it, the divergence of the gradient, both in one form
 (``divergence/<variant>`` after ``gradient/<variant>``), the treatment closing both supports.
-Up to :data:`DENSE_MAX` unknowns the spectrum is computed in full (LAPACK); above, ARPACK
+Up to :data:`DENSE_MAX` unknowns (three times as many when a tenth of M's entries are nonzero, a
+support that holds most particles) the spectrum is computed in full (LAPACK); above, ARPACK
 (scipy.sparse.linalg) gives the largest-magnitude eigenvalues (rho), those nearest 0 by
 shift-invert (the null space and the rightmost ones of a diffusion operator), the
 largest-real-part ones, and the numerical abscissa by symmetric Lanczos; ``method`` says which.
@@ -41,11 +45,12 @@ import scipy.sparse.linalg as spla
 from . import analysis, boundary, operators, study
 from .fields import AnalyticField
 
-__all__ = ["TARGETS", "TOL", "DENSE_MAX", "parse_target", "operator_matrix", "spectrum",
-           "spectrum_row", "tasks", "run_task", "run", "verdicts"]
+__all__ = ["TARGETS", "NULL_TOL", "RIGHT_TOL", "DENSE_MAX", "parse_target", "operator_matrix",
+           "spectrum", "spectrum_row", "tasks", "run_task", "run", "verdicts"]
 
 TARGETS = ("laplacian", "divgrad")
-TOL = 1e-8          # relative to rho: an eigenvalue this close to 0 (or to the axis) is 0
+NULL_TOL = 1e-8     # relative to rho: an eigenvalue this close to 0 is 0 (the null space)
+RIGHT_TOL = 1e-6    # relative to rho: a real part above it is a growth (the right half plane)
 DENSE_MAX = 1000    # unknowns up to which the whole spectrum is computed
 NEAR = 12           # eigenvalues nearest 0 asked from ARPACK
 
@@ -100,12 +105,12 @@ def _quantities(lam: np.ndarray, rho: float, near: np.ndarray | None = None,
     with ``near`` (those nearest 0) and ``right`` (the rightmost) from separate ARPACK calls,
     which find some eigenvalues twice: then the null space is counted in ``near`` and the
     right half plane in whichever of ``near`` and ``right`` holds more of it."""
-    tiny = TOL * rho
+    tiny, grows = NULL_TOL * rho, RIGHT_TOL * rho
     near = lam if near is None else near
     right = lam if right is None else right
     mag = np.abs(lam)
     live = mag > tiny
-    n_right = max(int((near.real > tiny).sum()), int((right.real > tiny).sum()))
+    n_right = max(int((near.real > grows).sum()), int((right.real > grows).sum()))
     if n_right:
         dt_max = 0.0
     elif live.any():
@@ -147,14 +152,14 @@ def _sparse(M: sp.csr_matrix, symmetric: bool) -> dict:
     limit = {"maxiter": 50 * n}
     big = _arpack(eig, M, k=4, which="LM", tol=1e-8, **limit)
     rho = float(np.abs(big).max())
-    sigma = TOL * rho          # not 0: a null space makes M itself singular
+    sigma = NULL_TOL * rho     # not 0: a null space makes M itself singular
     near = _arpack(eig, M, k=k, sigma=sigma, which="LM", tol=1e-10, **limit).astype(complex)
     sym = (0.5 * (M + M.T)).tocsr()
     abscissa = float(_arpack(spla.eigsh, sym, k=1, which="LA", tol=1e-8, **limit).max())
-    # the abscissa bounds max_real from above: at or below TOL rho nothing lies to the right.
-    # Else ask for the rightmost, which ARPACK finds slowly when they cluster near 0 (bounded)
+    # the abscissa bounds max_real from above: at or below RIGHT_TOL rho nothing grows. Else
+    # ask for the rightmost, which ARPACK finds slowly when they cluster near 0 (bounded)
     right = near
-    if not symmetric and abscissa > TOL * rho:
+    if not symmetric and abscissa > RIGHT_TOL * rho:
         right = _arpack(spla.eigs, M, k=4, which="LR", tol=1e-8, maxiter=10 * n)
     lam = np.concatenate([big, near, right]).astype(complex)
     return {"spectral_radius": rho, **_quantities(lam, rho, near, right), "abscissa": abscissa,
@@ -175,7 +180,9 @@ def spectrum(M: sp.spmatrix, dense_max: int = DENSE_MAX) -> dict:
     frob = sp.linalg.norm(M)
     symmetric = bool(sp.linalg.norm(M - M.T) <= 1e-13 * frob)
     try:
-        out = _dense(M, symmetric) if M.shape[0] <= dense_max else _sparse(M, symmetric)
+        n = M.shape[0]
+        dense = n <= dense_max or (M.nnz >= 0.1 * n * n and n <= 3 * dense_max)
+        out = _dense(M, symmetric) if dense else _sparse(M, symmetric)
     except (la.LinAlgError, RuntimeError, ValueError) as e:   # singular shift, LAPACK, ARPACK
         return {"status": f"failed: {type(e).__name__}: {e}".splitlines()[0]}
     out["symmetric"] = symmetric
