@@ -198,7 +198,8 @@ def _gate(results: str, expected: str, scene_names: list[str], strict: bool,
     # an expectation of a library scene that is not gated here is not this gate's business; one
     # that can match no scene at all (a misspelt name) stays, and falls short as a missing result
     gated = [sc.name for sc in scenes]
-    exps = [e for e in exps if applies(e, gated) or not applies(e, gated + library.names())]
+    known = [library.scene_name(n) for n in library.names()]
+    exps = [e for e in exps if applies(e, gated) or not applies(e, gated + known)]
     provenance(orders, scenes, code_hash())
     missing = completeness(orders, scenes)
     shortfalls = missing + check(orders, exps)

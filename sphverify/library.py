@@ -16,8 +16,8 @@ import tomllib
 
 from .paths import is_name
 
-__all__ = ["LibraryError", "root", "scenes_dir", "expected", "scene_file", "names", "suites",
-           "suite"]
+__all__ = ["LibraryError", "root", "scenes_dir", "expected", "scene_file", "names", "scene_name",
+           "suites", "suite"]
 
 
 class LibraryError(LookupError):
@@ -43,15 +43,24 @@ def expected() -> Path:
 
 
 def names() -> list[str]:
-    """The library's scene names (file stems, ``suite.toml`` aside), sorted."""
-    return sorted(p.stem for p in scenes_dir().glob("*.toml") if p.stem != "suite")
+    """The library's scene files as names, sorted: ``name`` for ``scenes/name.toml`` and
+    ``folder/name`` for ``scenes/folder/name.toml`` (``suite.toml`` aside). The scene in such a
+    file is called :func:`scene_name` of it."""
+    return sorted(p.relative_to(scenes_dir()).with_suffix("").as_posix()
+                  for p in scenes_dir().rglob("*.toml") if p.name != "suite.toml")
+
+
+def scene_name(name: str) -> str:
+    """The ``name`` a library file declares: ``folder/name`` declares ``folder-name`` (a scene
+    name is one path component, paths.is_name)."""
+    return name.replace("/", "-")
 
 
 def scene_file(name: str) -> Path:
     """The file of the library scene ``name``; LibraryError (naming the scenes there are) if the
     library has none of that name."""
     path = scenes_dir() / f"{name}.toml"
-    if is_name(name) and name != "suite" and path.is_file():
+    if all(is_name(part) for part in name.split("/")) and name != "suite" and path.is_file():
         return path
     raise LibraryError(f"unknown scene '{name}' (a .toml file, or one of: {', '.join(names())})")
 

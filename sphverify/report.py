@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import twoscale
+from . import costs, twoscale
 from .paths import one_line, replace_files, slug, temp_dir
 
 __all__ = ["write_report", "headline", "markdown"]
@@ -62,14 +62,16 @@ def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str, str], pd.DataFra
 
 def _convergence(results: pd.DataFrame) -> str:
     """Per case: N, eps, h, h/eps, errors with pairwise orders, the reference's own error beside
-    each SPH error (when the field is a FEM reference), and the time."""
+    each SPH error (when the field is a FEM reference), the time of the case (set-up, assembly,
+    evaluation) and of one evaluation alone (the median of repeats)."""
     cols = ["err_linf_band", "err_linf_interior", "err_l2_all"]
     out = []
     for key, g in results.groupby(CASE, sort=True):
         g = g.sort_values("abscissa", ascending=False)
         fem = bool((g.ref_err > 0).any())
         head = ["N", "eps", "h", "h/eps", "L∞ band", "p"] + (["ref band"] if fem else []) + [
-            "L∞ interior", "p"] + (["ref int"] if fem else []) + ["L2 all", "p", "time [s]"]
+            "L∞ interior", "p"] + (["ref int"] if fem else []) + ["L2 all", "p", "time [s]",
+                                                                   "eval [s]"]
         out.append(f"#### {one_line(' · '.join(str(k) for k in key))}\n")
         out.append("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
         prev = None
@@ -85,7 +87,7 @@ def _convergence(results: pd.DataFrame) -> str:
                 region = c.rsplit("_", 1)[1]
                 if fem and region != "all":
                     cells.append(f"{getattr(r, f'ref_err_{region}'):.1e}")
-            cells.append(f"{r.time_s:.3f}")
+            cells += [f"{r.time_s:.3f}", f"{getattr(r, 'eval_s', float('nan')):.2e}"]
             out.append("| " + " | ".join(cells) + " |")
             prev = r
         out.append("")
@@ -129,10 +131,78 @@ def _two_scale(maps: list[dict]) -> list[str]:
     return lines
 
 
+def _costs(results: pd.DataFrame, orders: pd.DataFrame) -> list[str]:
+    """The cost-to-error section: per (scene, kernel, path, level), rows treatment, columns
+    operator/variant, each cell the time to reach 1e-2 and 1e-3 relative error (sphverify.costs)."""
+    table = costs.cost_to_error(results, orders)
+    if table.empty:
+        return []
+    lo, hi = (f"{t:g}" for t in costs.TARGETS)
+    lines = ["## Cost to reach an error", "",
+             f"Run time (set-up, assembly, one evaluation) at which the relative L∞ error of the "
+             f"band (the interior without walls) reaches {lo} · {hi}: interpolated on the "
+             "measured levels, `~` extrapolated along the fitted error-time line of a "
+             "consistent case, `<=` reached at the coarsest level, `never` where the error "
+             "stops above it (sphverify/costs.py).", ""]
+    for (scene, kernel, path, level), g in table.groupby(["scene", "kernel", "path", "level"],
+                                                         sort=True):
+        cells = {}
+        for r in g.to_dict("records"):
+            text = " · ".join(costs.describe(r[f"t_{t}"], r[f"how_{t}"]) for t in (lo, hi))
+            cells.setdefault(r["treatment"], {})[f"{r['operator']}/{r['variant']}"] = text
+        lines += [f"### {one_line(f'{scene} — {kernel}, path {path}, {level}')}", "",
+                  _table(pd.DataFrame(cells).T.sort_index()), ""]
+    return lines
+
+
+def _stability(spectra: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
+    """The stability section: a verdict per case, then the spectrum of every level and the
+    heat runs (sphverify.stability, sphverify.heat)."""
+    if spectra is None or spectra.empty:
+        return []
+    from .stability import verdicts
+
+    runs = pd.DataFrame() if runs is None else runs
+    summary = verdicts(spectra, runs)
+    cols = ["scene", "kernel", "operator", "variant", "treatment", "verdict", "max_real",
+            "dt_max_h2", "n_null", "err_T", "order_T", "unstable_runs"]
+    lines = ["## Stability", "",
+             "The operator on the fluid unknowns with the treatment folded in, M u + c: "
+             "`unstable` when an eigenvalue of M has a positive real part (above 1e-6 of the "
+             "spectral radius) at some level or a time-stepping run amplifies a perturbation "
+             "more than tenfold; else the heat equation's error at T against the FEM reference "
+             "under refinement (Crank-Nicolson): `convergent` at `order_T`, `inconsistent` "
+             "(stable, but the solution does not converge), or `stable` without a heat run. "
+             "max Re(λ), dt_max/h² (forward Euler's limit) and the null space at the finest "
+             "level (docs/theory.md §10).", "",
+             _table(summary[[c for c in cols if c in summary]], index=False, floatfmt=".3g"),
+             "", "### Spectra", ""]
+    spec_cols = ["scene", "kernel", "operator", "variant", "treatment", "h", "eps", "n",
+                 "max_real", "spectral_radius", "dt_max_h2", "n_right", "n_null", "min_abs",
+                 "abscissa", "departure", "method", "status"]
+    lines += [_table(spectra[[c for c in spec_cols if c in spectra]], index=False,
+                     floatfmt=".3g"), ""]
+    if not runs.empty:
+        run_cols = ["scene", "kernel", "treatment", "scheme", "h", "n", "dt", "steps",
+                    "err_T_band", "err_T_interior", "ref_err_T_all", "growth", "unstable",
+                    "status"]
+        lines += ["### Heat runs", "",
+                  "u_t = lap u + f to time T with the treatment's Laplacian: explicit at "
+                  "half the spectral limit, backward Euler and Crank-Nicolson with dt ~ h; the "
+                  "error at T against the FEM heat reference (whose error, space and time, is "
+                  "`ref_err_T`); `growth`: the largest amplification of a unit perturbation "
+                  "over the run (sphverify/heat.py).", "",
+                  _table(runs[[c for c in run_cols if c in runs]], index=False, floatfmt=".3g"),
+                  ""]
+    return lines
+
+
 def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
-             maps: list[dict] | None = None) -> str:
-    """The report text: headline tables first, then floors, untrusted cases, the two-scale
-    maps and the convergence table of every case."""
+             maps: list[dict] | None = None, spectra: pd.DataFrame | None = None,
+             runs: pd.DataFrame | None = None) -> str:
+    """The report text: headline tables first, then floors, untrusted cases, the cost to reach
+    an error, the two-scale maps, the stability section and the convergence table of every
+    case."""
     lines = ["# sphverify report", "",
              "Cells: boundary-band L∞ order and verdict · interior (`int`) L∞ order (its verdict "
              "when not consistent); "
@@ -156,7 +226,9 @@ def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
         lines += ["## Cases whose order is not to be trusted", "",
                   _table(worst[CASE + ["region", "norm", "verdict", "pairwise", "evidence"]],
                          index=False), ""]
+    lines += _costs(results, orders)
     lines += _two_scale(maps or [])
+    lines += _stability(spectra, runs)
     lines += ["## Convergence tables", "", _convergence(results)]
     if figures:
         lines += ["## Figures", "", "Error against h, then error against run time (time: "
@@ -174,53 +246,77 @@ def _slope_triangle(ax, x0: float, y0: float, p: float, frac: float = 0.35) -> N
     ax.text(x0, math.sqrt(abs(y0 * y1)), f" {p:g}", ha="left", va="center", fontsize=7)
 
 
+def _decade(v: float, _pos) -> str:
+    """A log axis label in plain text (no mathtext layout per label): 1e-3, 1e2."""
+    return f"{v:.0e}".replace("e-0", "e-").replace("e+0", "e")
+
+
+def _panel(ax, c: pd.DataFrame, x: str) -> None:
+    """One operator/variant: a colour per treatment, band solid, interior dashed; slope
+    triangles 1 and 2 at the fine end when ``x`` is the abscissa."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
+
+    for i, (t, d) in enumerate(c.groupby("treatment", sort=True)):
+        d = d.sort_values(x)
+        band = d.err_linf_band.notna().any()
+        if band:
+            ax.loglog(d[x], d.err_linf_band, "o-", color=f"C{i}", ms=3, label=t)
+        ax.loglog(d[x], d.err_linf_interior, "s--", color=f"C{i}", ms=2, lw=0.8,
+                  label=None if band else t)
+    y = np.nanmin(c[c.abscissa == c.abscissa.min()][
+        ["err_linf_band", "err_linf_interior"]].to_numpy())
+    if x == "abscissa" and np.isfinite(y) and y > 0:
+        for p in (1, 2):
+            _slope_triangle(ax, c.abscissa.min() * 2.0 * p, y / 4, p)
+    for axis in (ax.xaxis, ax.yaxis):   # major decades only: minor log ticks cost most of a
+        axis.set_minor_locator(NullLocator())   # figure's time and say little at 72 dpi
+        axis.set_major_locator(LogLocator(numticks=6))
+        axis.set_major_formatter(FuncFormatter(_decade))   # plain text labels
+    ax.tick_params(labelsize=6)
+    ax.grid(True, lw=0.3)
+
+
+def _figure(g: pd.DataFrame, title: str, x: str, path: Path) -> None:
+    """Draw one figure of a panel per operator/variant into ``path``. The layout is fixed
+    (``subplots_adjust``): ``tight_layout`` measured every tick label of every panel and was
+    most of the time of a figure. matplotlib is imported here: only a report with figures
+    needs it (``import sphverify`` stays cheap)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    panels = sorted(g.groupby(["operator", "variant"]).groups)
+    cols = min(4, len(panels))
+    rows = math.ceil(len(panels) / cols)
+    width, height = 3.2 * cols, 2.7 * rows
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for ax, (op, var) in zip(axes.flat, panels):
+        _panel(ax, g[(g.operator == op) & (g.variant == var)], x)
+        ax.set_title(f"{op}/{var}", fontsize=8, y=1.0)   # y given: no title placement pass
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.subplots_adjust(left=0.55 / width, right=1 - 0.15 / width, bottom=0.35 / height,
+                        top=1 - 0.55 / height, wspace=0.3, hspace=0.45)
+    fig.savefig(path, dpi=72)
+
+
 def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[str]:
     """One figure per (scene, kernel, path, level): a panel per operator/variant, a colour per
     treatment, band L-infinity solid, interior dashed. ``x = "abscissa"``: error against h (or
     eps), with slope triangles 1 and 2 at the fine end; ``x = "time_s"``: error against run time
     (work-precision: lower left is better)."""
-    import matplotlib  # only a report with figures needs it (import sphverify is cheap)
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
-
     names = []
     for (scene, kernel, path, level), g in results.groupby(["scene", "kernel", "path", "level"],
                                                            sort=True):
-        panels = sorted(g.groupby(["operator", "variant"]).groups)
-        cols = min(4, len(panels))
-        rows = math.ceil(len(panels) / cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.7 * rows), squeeze=False)
-        for ax, (op, var) in zip(axes.flat, panels):
-            c = g[(g.operator == op) & (g.variant == var)]
-            for i, (t, d) in enumerate(c.groupby("treatment", sort=True)):
-                d = d.sort_values(x)
-                if d.err_linf_band.notna().any():
-                    ax.loglog(d[x], d.err_linf_band, "o-", color=f"C{i}", ms=3, label=t)
-                ax.loglog(d[x], d.err_linf_interior, "s--", color=f"C{i}", ms=2, lw=0.8,
-                          label=None if d.err_linf_band.notna().any() else t)
-            y = np.nanmin(c[c.abscissa == c.abscissa.min()][
-                ["err_linf_band", "err_linf_interior"]].to_numpy())
-            if x == "abscissa" and np.isfinite(y) and y > 0:
-                for p in (1, 2):
-                    _slope_triangle(ax, c.abscissa.min() * 2.0 * p, y / 4, p)
-            ax.set_title(f"{op}/{var}", fontsize=8)
-            ax.xaxis.set_minor_formatter(NullFormatter())
-            ax.tick_params(labelsize=6)
-            ax.grid(True, which="both", lw=0.3)
-        for ax in list(axes.flat)[len(panels):]:
-            ax.axis("off")
-        axes[0, 0].legend(fontsize=6)
         against = ("run time [s]" if x == "time_s" else "eps" if path == "fixed-h" else "h")
-        fig.suptitle(one_line(f"{scene}, {kernel}, {path}, {level}", 120) +
-                     f": L-inf error vs {against} "
-                     f"(band solid, interior dashed)", fontsize=9)
+        title = (one_line(f"{scene}, {kernel}, {path}, {level}", 120) +
+                 f": L-inf error vs {against} (band solid, interior dashed)")
         stem = slug(f"{scene}_{kernel}_{path}_{level}") + ("_time" if x == "time_s" else "")
         name = f"figures/{stem}.png"
-        fig.tight_layout()
-        fig.savefig(folder / name, dpi=72)
-        plt.close(fig)
+        _figure(g, title, x, folder / name)
         names.append(name)
     return names
 
@@ -231,9 +327,10 @@ def _levels(results: pd.DataFrame) -> pd.DataFrame:
 
 
 def write_report(study, out: str | Path, figures: bool = True) -> Path:
-    """Write results.csv, orders.csv, report.md and (with ``figures``) figures/*.png of ``study``
-    into ``out``. The figures replace the PNG files of ``out/figures``; without figures an
-    existing ``out/figures`` is left as it is (the report does not link it)."""
+    """Write results.csv, orders.csv, report.md, stability.csv and heat.csv (when the study has
+    spectra and heat runs) and (with ``figures``) figures/*.png of ``study`` into ``out``. The
+    figures replace the PNG files of ``out/figures``; without figures an existing
+    ``out/figures`` is left as it is (the report does not link it)."""
     out = Path(out)
     tmp = temp_dir(out, "report")
     try:
@@ -244,13 +341,20 @@ def write_report(study, out: str | Path, figures: bool = True) -> Path:
             names = _figures(levels, tmp) + _figures(levels, tmp, x="time_s")
         study.results.to_csv(tmp / "results.csv", index=False)
         study.orders.to_csv(tmp / "orders.csv", index=False)
+        written = ["results.csv", "orders.csv", "report.md"]
+        spectra, runs = (getattr(study, k, None) for k in ("stability", "heat"))
+        for name, table in (("stability.csv", spectra), ("heat.csv", runs)):
+            if table is not None and not table.empty:
+                table.to_csv(tmp / name, index=False)
+                written.append(name)
         maps = twoscale.maps(study.results)
-        (tmp / "report.md").write_text(markdown(levels, study.orders, names, maps))
+        (tmp / "report.md").write_text(markdown(levels, study.orders, names, maps, spectra,
+                                                runs))
         out.mkdir(exist_ok=True)
         (out / "report.md").unlink(missing_ok=True)   # until the new one is in place: no old
         if figures:                                    # report beside new tables
             replace_files(tmp / "figures", out / "figures", "*.png")
-        for name in ("results.csv", "orders.csv", "report.md"):
+        for name in written:
             os.replace(tmp / name, out / name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
