@@ -1,12 +1,21 @@
-"""Domains: inside test, distance to the walls, and the flat faces that walls and images use.
+"""Domains: inside test, distance to the walls, and the walls that mirror images reflect across.
 
-Every domain has ``dim``, a bounding box ``lo``/``hi``, ``periodic`` flags, ``contains(x)`` and
-``wall_distance(x)`` (distance to the true boundary, which defines the boundary band).
-Axis-aligned boxes (``interval``, ``rectangle``, ``box``) also have flat ``faces`` — each axis
-walled or periodic, a face the plane ``x[axis] = position`` with outward normal
-``side * e_axis`` — which the mirror
-ghosts and periodic images use. Discs/balls, annuli and polygons (the L-shape) have walls but no
-faces: treatments that need ghosts are not available on them yet.
+Every domain has ``dim``, a bounding box ``lo``/``hi``, ``periodic`` flags, ``contains(x)``,
+``wall_distance(x)`` (distance to the true boundary, which defines the boundary band) and
+``closest_point(x)`` (the foot on the boundary and the outward normal there).
+
+A *mirror* is one wall seen as a reflection: ``distance(x)`` (positive inside), ``foot(x)``,
+``normal_at(x)`` (outward, at the foot), ``reflect(x)`` and ``jacobian(x)`` (the volume factor of
+the reflection at x). Axis-aligned boxes (``interval``, ``rectangle``, ``box``) have flat
+``faces`` — each axis walled or periodic, a face the plane ``x[axis] = position`` with outward
+normal ``side * e_axis``; a ``Line`` is any flat wall (the edges of a polygon); a ``Sphere`` is a
+circle or sphere wall (the disc, the ball, both walls of the annulus), reflected through the
+closest boundary point: y = 2 foot(x) - x, with the volume factor ((R + s d)/(R - s d))^(d-1)
+(s = +1 for a wall around the domain, -1 for a hole) so that the images fill the region outside
+with the density of the particles they mirror. ``mirrors`` gives a domain's walls, and for a
+polygon its convex corners (the pairs of edges whose double reflection fills the corner's
+quadrant) and the owner rule that splits the region outside a re-entrant corner between its two
+edges (``owner``: the nearest boundary segment).
 """
 
 from __future__ import annotations
@@ -15,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Face", "Box", "Ball", "Annulus", "Polygon", "LSHAPE", "MeshDomain", "make_domain"]
+__all__ = ["Face", "Line", "Sphere", "Mirrors", "Box", "Ball", "Annulus", "Polygon", "LSHAPE",
+           "MeshDomain", "make_domain"]
 
 
 @dataclass(frozen=True)
@@ -48,6 +58,81 @@ class Face:
         out = np.zeros((n, dim))
         out[:, self.axis] = self.side
         return out
+
+    def normal_at(self, x: np.ndarray) -> np.ndarray:
+        """Outward unit normal at the foot of every point of ``x``."""
+        return self.normal(len(x), x.shape[1])
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Volume factor of the reflection (1: a flat wall)."""
+        return np.ones(len(x))
+
+    @property
+    def name(self) -> str:
+        """'x-', 'x+', 'y-', ...: the wall's name in a scene's per-wall ``boundary`` table."""
+        return "xyz"[self.axis] + ("-" if self.side < 0 else "+")
+
+
+@dataclass(frozen=True)
+class Line:
+    """A flat wall: the plane through ``point`` with outward unit ``normal`` (a polygon's edge)."""
+
+    point: tuple[float, ...]
+    outward: tuple[float, ...]
+    name: str = "wall"
+    periodic = False
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(self.point) - x) @ np.asarray(self.outward)
+
+    def foot(self, x: np.ndarray) -> np.ndarray:
+        return x + self.distance(x)[:, None] * np.asarray(self.outward)
+
+    def reflect(self, x: np.ndarray) -> np.ndarray:
+        return x + 2.0 * self.distance(x)[:, None] * np.asarray(self.outward)
+
+    def normal_at(self, x: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(np.asarray(self.outward, float), x.shape).copy()
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        return np.ones(len(x))
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A circle (2-D) or sphere (3-D) wall |x - center| = radius; ``sign`` +1 when the domain is
+    inside it, -1 when it is a hole (the inner wall of an annulus)."""
+
+    center: tuple[float, ...]
+    radius: float
+    sign: int = 1
+    name: str = "wall"
+    periodic = False
+
+    def _radial(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = x - np.asarray(self.center)
+        r = np.linalg.norm(d, axis=1)
+        unit = np.where(r[:, None] > 0, d / np.where(r > 0, r, 1.0)[:, None],
+                        np.eye(x.shape[1])[0])
+        return r, unit
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        return self.sign * (self.radius - self._radial(x)[0])
+
+    def foot(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(self.center) + self.radius * self._radial(x)[1]
+
+    def reflect(self, x: np.ndarray) -> np.ndarray:
+        return 2.0 * self.foot(x) - x
+
+    def normal_at(self, x: np.ndarray) -> np.ndarray:
+        return self.sign * self._radial(x)[1]
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """((R + s d)/(R - s d))^(dim - 1): the reflection x -> 2 foot - x maps the shell at
+        depth d inside onto the shell at d outside, whose area is larger (s = +1) or smaller."""
+        d = self.distance(x) * self.sign
+        return ((self.radius + d) / (self.radius - d)) ** (x.shape[1] - 1)
 
 
 @dataclass(frozen=True)
@@ -136,6 +221,13 @@ class Ball:
         n = np.where(r > 0, d / np.where(r > 0, r, 1.0), np.eye(self.dim)[0])
         return np.asarray(self.center) + self.radius * n, n
 
+    def mirrors(self) -> "Mirrors":
+        return Mirrors((Sphere(self.center, self.radius, 1, "wall"),), ())
+
+    def owner(self, y: np.ndarray) -> np.ndarray:
+        """Which mirror an outside point belongs to (0), -1 inside."""
+        return np.where(self.contains(y), -1, 0)
+
 
 @dataclass(frozen=True)
 class Annulus:
@@ -175,6 +267,15 @@ class Annulus:
         outer = (self.outer - r) <= (r - self.inner)
         foot = np.asarray(self.center) + np.where(outer, self.outer, self.inner) * radial
         return foot, np.where(outer, radial, -radial)
+
+    def mirrors(self) -> "Mirrors":
+        return Mirrors((Sphere(self.center, self.outer, 1, "outer"),
+                        Sphere(self.center, self.inner, -1, "inner")), ())
+
+    def owner(self, y: np.ndarray) -> np.ndarray:
+        """0 beyond the outer wall, 1 inside the hole, -1 in the domain."""
+        r = np.linalg.norm(y - np.asarray(self.center), axis=1)
+        return np.where(r > self.outer, 0, np.where(r < self.inner, 1, -1))
 
 
 @dataclass(frozen=True)
@@ -227,6 +328,43 @@ class Polygon:
                                       np.broadcast_to(b, (n, *b.shape)))
         return foot, outward[j]
 
+    def _outward(self) -> np.ndarray:
+        a, b = self._edges()
+        e = b - a
+        return np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
+
+    def _convex(self) -> list[int]:
+        """The vertices k where the boundary turns left (interior angle < pi): edges k-1, k."""
+        a, b = self._edges()
+        e = b - a
+        prev = np.roll(e, 1, axis=0)
+        return [k for k in range(len(a)) if prev[k, 0] * e[k, 1] - prev[k, 1] * e[k, 0] > 0]
+
+    def mirrors(self) -> "Mirrors":
+        """One Line per edge ('e0', 'e1', ...: edge k runs from vertex k to k + 1) and the
+        convex corners (k - 1, k) at vertex k."""
+        a, _ = self._edges()
+        out = self._outward()
+        walls = tuple(Line(tuple(a[k]), tuple(out[k]), f"e{k}") for k in range(len(a)))
+        n = len(a)
+        return Mirrors(walls, tuple(((k - 1) % n, k) for k in self._convex()))
+
+    def owner(self, y: np.ndarray) -> np.ndarray:
+        """For an outside point: the edge of its nearest boundary point, or len(edges) + c when
+        that point is the vertex of convex corner c (its quadrant is filled by the double
+        reflection); -1 inside. Outside a re-entrant corner the nearest segment splits the
+        region along the bisector between the two edges."""
+        a, b = self._edges()
+        n = len(y)
+        foot, j = nearest_on_segments(y, np.broadcast_to(a, (n, *a.shape)),
+                                      np.broadcast_to(b, (n, *b.shape)))
+        out = j.copy()
+        scale = float(np.max(np.abs(a))) + 1.0
+        for c, k in enumerate(self._convex()):
+            at = np.linalg.norm(foot - a[k], axis=1) <= 1e-12 * scale
+            out[at] = len(a) + c
+        return np.where(self.contains(y), -1, out)
+
 
 def nearest_on_segments(x: np.ndarray, a: np.ndarray, b: np.ndarray):
     """For points x (n, 2) and k candidate segments each, a and b (n, k, 2): the closest point of
@@ -237,6 +375,15 @@ def nearest_on_segments(x: np.ndarray, a: np.ndarray, b: np.ndarray):
     p = a + t[..., None] * e
     j = np.argmin(np.linalg.norm(x[:, None] - p, axis=2), axis=1)
     return p[np.arange(len(x)), j], j
+
+
+@dataclass(frozen=True)
+class Mirrors:
+    """A domain's walls as mirrors, and the corners whose quadrant the double reflection across
+    two of them fills (pairs of indices into ``walls``)."""
+
+    walls: tuple
+    corners: tuple[tuple[int, int], ...]
 
 
 LSHAPE = Polygon(((-1.0, -1.0), (0.0, -1.0), (0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (-1.0, 1.0)))

@@ -47,19 +47,43 @@ from .jit import both, pick
 from .kernels import Kernel, compiled_shape, pair_weights
 from .neighbors import Pairs
 
-__all__ = ["Block", "Assembled", "OperatorForm", "OPERATORS", "register_operator", "get_operator",
-           "block", "make_block", "assemble"]
+__all__ = ["Block", "Wall", "Entry", "Assembled", "OperatorForm", "OPERATORS",
+           "register_operator", "get_operator", "block", "make_block", "assemble"]
+
+
+@dataclass(frozen=True)
+class Wall:
+    """What a block of wall quadrature nodes carries besides its pairs: the outward unit normal
+    at every node, the wall distance of every target, and 1.0 on the nodes of walls with
+    Dirichlet data (0.0 where the wall gives Neumann data)."""
+
+    normal: np.ndarray      # (n_sources, d)
+    depth: np.ndarray       # (n_targets,)
+    dirichlet: np.ndarray   # (n_sources,)
 
 
 @dataclass(frozen=True)
 class Block:
-    """Pair data between the targets and one source set."""
+    """Pair data between the targets and one source set.
+
+    ``channel`` says what the sources are: "volume" (particles, images, dummies, quadrature
+    nodes: w = V_j W_ij), or the nodes of a boundary quadrature on the walls, whose pairs carry
+    w = A_s W(x_i - y_s) (A_s the node's area) and whose values are the wall's data: "value"
+    (the trace u_w) or "flux" (du/dn); ``wall`` holds their normals. An operator form with
+    boundary-integral terms (``OperatorForm.wall_terms``) gives them their coefficients.
+    """
 
     pairs: Pairs
     dx: np.ndarray        # (npairs, d): x_i - y_j (a view of a (d, npairs) array when compiled)
     w: np.ndarray         # (npairs,): V_j W_ij
     f: np.ndarray         # (npairs,): V_j W'(r_ij) / r_ij   (0 for the self pair)
     y: np.ndarray         # (n_sources, d) source positions
+    channel: str = "volume"
+    wall: Wall | None = None
+
+    @property
+    def surface(self) -> bool:
+        return self.channel != "volume"
 
     @property
     def n_targets(self) -> int:
@@ -110,7 +134,7 @@ class Block:
         sm = np.ones(0) if source_mask is None else np.ascontiguousarray(source_mask, float)
         w, f = np.empty(n), np.empty(n)
         pick(_csr_scale, n)(p.indptr, p.indices, self.w, self.f, rf, sm, w, f)
-        return Block(p, self.dx, w, f, self.y)
+        return Block(p, self.dx, w, f, self.y, self.channel, self.wall)
 
 
 def _csr_matvec_py(indptr, indices, data, v):
@@ -287,10 +311,12 @@ def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, k
 
 @dataclass(frozen=True)
 class Entry:
-    """One scalar entry of an operator: sum_b sum_j coef[b]_ij u_b,j + diag_i u_i."""
+    """One scalar entry of an operator: sum_b sum_j coef[b]_ij u_b,j + diag_i u_i + const_i
+    (``const``: terms that carry no unknown, e.g. pair-dependent ghost values; None for 0)."""
 
     coef: list[np.ndarray]
     diag: np.ndarray
+    const: np.ndarray | None = None
 
 
 @dataclass
@@ -324,7 +350,21 @@ class Assembled:
                 values = b.matvecs([e.coef[ib] for e in column], np.ascontiguousarray(u[:, c]))
                 for a, v in enumerate(values):
                     out[:, a] += v
+        for a, row in enumerate(self.entries):
+            for e in row:
+                if e.const is not None:
+                    out[:, a] += e.const
         return out
+
+    def constant(self) -> np.ndarray:
+        """The terms without an unknown, stacked per output (component-major), (n_out n,)."""
+        n = self.blocks[0].n_targets
+        out = np.zeros((self.n_out, n))
+        for a, row in enumerate(self.entries):
+            for e in row:
+                if e.const is not None:
+                    out[a] += e.const
+        return out.ravel()
 
     def bound(self, sources: list[np.ndarray], own: np.ndarray) -> np.ndarray:
         """sum over entries of sum_j |coef_ij| e_j + |diag_i| e_i: how far the operator can move
@@ -346,11 +386,13 @@ class Assembled:
 
 
 def _entry(blocks: list[Block], coef: Callable[[Block], np.ndarray], self_sign: float) -> Entry:
-    """sum_b sum_j coef_ij (u_j + self_sign u_i)."""
+    """sum_b sum_j coef_ij (u_j + self_sign u_i); wall flux nodes carry du/dn, not a value of u,
+    so they take no self term."""
     cs = [coef(b) for b in blocks]
     if self_sign == 0.0:
         return Entry(cs, np.zeros(blocks[0].n_targets))
-    return Entry(cs, self_sign * sum(b.rowsum(c) for b, c in zip(blocks, cs)))
+    return Entry(cs, self_sign * sum(b.rowsum(c) for b, c in zip(blocks, cs)
+                                     if b.channel != "flux"))
 
 
 def _combine(entries: list[Entry], weights: np.ndarray, blocks: list[Block]) -> Entry:
@@ -360,10 +402,25 @@ def _combine(entries: list[Entry], weights: np.ndarray, blocks: list[Block]) -> 
     return Entry(coef, sum(weights[:, k] * e.diag for k, e in enumerate(entries)))
 
 
+def _zero(b: Block) -> np.ndarray:
+    return np.zeros(b.pairs.n_pairs)
+
+
+def _grad_kernel(b: Block, k: int) -> np.ndarray:
+    """Component k of V_j grad_i W_ij on a volume block; on a wall's value nodes A_s W_is n_k,
+    the boundary term of the integration by parts int_Omega u grad_x W + oint u W n dS
+    = int_Omega grad u W (Macia et al. 2012, PTP 128:439, eq. 14); 0 on flux nodes."""
+    if b.channel == "volume":
+        return b.product(b.f, b.dx[:, k])
+    if b.channel == "value":
+        return b.w * b.wall.normal[b.pairs.indices, k]
+    return _zero(b)
+
+
 def _grad_entries(blocks: list[Block], dim: int, form: str, x_t: np.ndarray) -> list[Entry]:
     """Component k of sum V_j (u_j + s u_i) grad_i W_ij, s by form; Bonet-Lok corrected if asked."""
     sign = {"standard": 0.0, "difference": -1.0, "symmetric": 1.0, "corrected": -1.0}[form]
-    parts = [_entry(blocks, lambda b, k=k: b.product(b.f, b.dx[:, k]), sign) for k in range(dim)]
+    parts = [_entry(blocks, lambda b, k=k: _grad_kernel(b, k), sign) for k in range(dim)]
     if form != "corrected":
         return parts
     L = _moment_inverse(blocks, dim)
@@ -371,17 +428,23 @@ def _grad_entries(blocks: list[Block], dim: int, form: str, x_t: np.ndarray) -> 
 
 
 def _moment_inverse(blocks: list[Block], dim: int) -> np.ndarray:
-    """L_i = [sum V_j grad_i W_ij (x) (x_j - x_i)]^-1 over all blocks (Bonet & Lok 1999, eq. 45)."""
+    """L_i = [sum V_j grad_i W_ij (x) (x_j - x_i)]^-1 over all blocks (Bonet & Lok 1999, eq. 45);
+    a wall's value nodes add oint W n (x) (y - x_i) dS, so that with boundary integrals the
+    moment is the integral of grad(y - x_i) W = gamma I and L = I/gamma."""
     M = np.zeros((blocks[0].n_targets, dim, dim))
     for b in blocks:
         for k in range(dim):
             for m in range(dim):
-                M[:, k, m] -= b.rowsum(b.f * b.dx[:, k] * b.dx[:, m])
+                if b.channel == "volume":
+                    M[:, k, m] -= b.rowsum(b.f * b.dx[:, k] * b.dx[:, m])
+                else:
+                    M[:, k, m] -= b.rowsum(_grad_kernel(b, k) * b.dx[:, m])
     return np.linalg.inv(M)
 
 
 def _interpolation(blocks, dim, x_t):
-    return Assembled([[_entry(blocks, lambda b: b.w, 0.0)]], blocks)
+    return Assembled([[_entry(blocks, lambda b: b.w if not b.surface else _zero(b), 0.0)]],
+                     blocks)
 
 
 def _gradient(form):
@@ -396,8 +459,21 @@ def _divergence(form):
     return build
 
 
+def _morris_kernel(b: Block) -> np.ndarray:
+    """-2 V_j W'/r on a volume block. On the walls: with Dirichlet data the Takeda wall term
+    (2/d_i) A_s W_is (u_w - u_i), the Takeda extension integrated in closed form over the region
+    behind a flat wall (docs/theory.md §4.6; Takeda et al. 1994); with Neumann data the naive
+    term 2 A_s W_is du/dn (docs/theory.md §4.6: it leaves an O(1) error)."""
+    if b.channel == "volume":
+        return b.product(b.f, -2.0)
+    j = b.pairs.indices
+    if b.channel == "value":
+        return 2.0 * b.w * b.wall.dirichlet[j] / b.wall.depth[b.pairs.rows]
+    return 2.0 * b.w * (1.0 - b.wall.dirichlet[j])
+
+
 def _morris(blocks, dim, x_t):
-    return Assembled([[_entry(blocks, lambda b: b.product(b.f, -2.0), -1.0)]], blocks)
+    return Assembled([[_entry(blocks, _morris_kernel, -1.0)]], blocks)
 
 
 def _cleary(blocks, dim, x_t):
@@ -424,6 +500,8 @@ class OperatorForm:
     note: str = ""
     order: int = 0
     quantity: str = "value"        # what a reference must supply: value | gradient | ...
+    wall_terms: bool = False       # gives wall quadrature nodes their boundary-integral terms
+    params: tuple[str, ...] = ()   # keywords of ``build`` that ``assemble`` passes (e.g. MPS radii)
 
     def scale(self, field, x: np.ndarray, exact: np.ndarray, length: float) -> float:
         """The size that relative errors divide by, taken from the field over the particles.
@@ -476,9 +554,16 @@ def get_operator(operator: str, variant: str) -> OperatorForm:
         raise KeyError(f"unknown operator '{operator}/{variant}' (valid: {valid})") from None
 
 
-def assemble(form: OperatorForm, blocks: list[Block], x_t: np.ndarray) -> Assembled:
-    """Build ``form`` on ``blocks`` with target positions ``x_t``."""
-    return form.build(blocks, x_t.shape[1], x_t)
+def assemble(form: OperatorForm, blocks: list[Block], x_t: np.ndarray, **params) -> Assembled:
+    """Build ``form`` on ``blocks`` with target positions ``x_t``; ``params`` holds what some
+    forms need beyond the pairs (``spacing``, the particle spacing; ``mps_re``, the MPS radii in
+    units of it), of which each form gets the keys it names in ``OperatorForm.params``."""
+    if any(b.surface for b in blocks) and not form.wall_terms:
+        raise ValueError(f"{form.operator}/{form.variant} has no boundary-integral terms")
+    missing = [k for k in form.params if k not in params]
+    if missing:
+        raise ValueError(f"{form.operator}/{form.variant} needs {', '.join(missing)}")
+    return form.build(blocks, x_t.shape[1], x_t, **{k: params[k] for k in form.params})
 
 
 def _exact_gradient(field, x):
@@ -491,13 +576,15 @@ def _exact_divergence(field, x):
 
 for _form in ("standard", "difference", "symmetric", "corrected"):
     register_operator(OperatorForm("gradient", _form, "scalar", _gradient(_form), _exact_gradient,
-                                   order=1, quantity="gradient"))
+                                   order=1, quantity="gradient", wall_terms=True))
     register_operator(OperatorForm("divergence", _form, "vector", _divergence(_form),
-                                   _exact_divergence, order=1, quantity="divergence"))
+                                   _exact_divergence, order=1, quantity="divergence",
+                                   wall_terms=True))
 register_operator(OperatorForm("interpolation", "plain", "scalar", _interpolation,
-                               lambda field, x: field.value(x)))
+                               lambda field, x: field.value(x), wall_terms=True))
 register_operator(OperatorForm("laplacian", "morris", "scalar", _morris,
-                               lambda field, x: field.laplacian(x), order=2, quantity="laplacian"))
+                               lambda field, x: field.laplacian(x), order=2, quantity="laplacian",
+                               wall_terms=True))
 register_operator(OperatorForm("laplacian", "cleary", "vector", _cleary,
                                lambda field, x: field.laplacian(x),
                                "equals lap u only for divergence-free fields "

@@ -14,7 +14,7 @@ import numpy as np
 
 from .geometry import Box
 
-__all__ = ["ParticleSet", "LATTICES", "fill"]
+__all__ = ["ParticleSet", "LATTICES", "fill", "quadrature", "layer"]
 
 
 @dataclass(frozen=True)
@@ -117,3 +117,47 @@ def quadrature(box: Box, spacing: float, order: int = 3) -> ParticleSet:
     x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
     w = np.prod(np.stack([a.ravel() for a in np.meshgrid(*weights, indexing="ij")]), axis=0)
     return ParticleSet(x, w, tuple(dx))
+
+
+def _grid_nodes(lo: np.ndarray, dx: np.ndarray, first: np.ndarray, last: np.ndarray,
+                gauss: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Cell centres (or ``gauss`` Gauss-Legendre nodes per axis and cell) of the cells
+    first..last (inclusive, per axis) of the grid lo + i dx, with their volumes."""
+    g, gw = (np.zeros(1), np.full(1, 2.0)) if gauss is None else np.polynomial.legendre.leggauss(
+        gauss)
+    axes, weights = [], []
+    for k in range(len(lo)):
+        left = lo[k] + np.arange(first[k], last[k] + 1) * dx[k]
+        axes.append((left[:, None] + 0.5 * dx[k] * (g + 1.0)).ravel())
+        weights.append(np.tile(0.5 * dx[k] * gw, last[k] - first[k] + 1))
+    x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+    w = np.prod(np.stack([a.ravel() for a in np.meshgrid(*weights, indexing="ij")]), axis=0)
+    return x, w
+
+
+def layer(domain, eps: float, depth: float, gauss: int | None = None) -> ParticleSet:
+    """A fixed layer of dummy particles outside the walls, ``depth`` deep: the cells of the
+    particles' grid continued across every wall (a box: its cartesian grid of spacing
+    L / round(L / eps), continued; any other domain: the cells of spacing eps that ``fill``
+    uses) whose centre is outside the domain and closer than ``depth`` to it. Along a periodic
+    axis the layer continues past the periodic faces (the layer's own periodic images). With
+    ``gauss``, the Gauss nodes of those cells (``eps`` then the quadrature cell): the layer of
+    the continuous formulation."""
+    if isinstance(domain, Box):
+        counts, dx = _cells(domain, eps)
+        lo, hi = np.asarray(domain.lo, float), np.asarray(domain.hi, float)
+    else:
+        lo, hi = np.asarray(domain.lo, float), np.asarray(domain.hi, float)
+        counts = np.ceil((hi - lo) / eps).astype(int)
+        dx = np.full(len(lo), eps)
+    k = np.ceil(depth / dx).astype(int) + 1
+    x, w = _grid_nodes(lo, dx, -k, counts + k - 1, gauss)
+    if isinstance(domain, Box):
+        walled = ~np.asarray(domain.periodic)
+        clipped = np.clip(x[:, walled], lo[walled], hi[walled])
+        gap = np.linalg.norm(x[:, walled] - clipped, axis=1)
+        keep = (gap > 0) & (gap < depth)
+    else:
+        gap = np.linalg.norm(x - domain.closest_point(x)[0], axis=1)
+        keep = ~domain.contains(x) & (gap < depth)
+    return ParticleSet(x[keep], w[keep], tuple(dx))

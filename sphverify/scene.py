@@ -73,6 +73,7 @@ class Scene:
     formulations: tuple[str, ...] = ("discrete",)
     quadrature: int = 16
     two_scale: bool = False   # measure the two-scale map of the band (sphverify.twoscale)
+    mps_re: tuple[float, float] = (2.1, 3.1)   # MPS radii / l0: gradient-divergence, Laplacian
     lattice: str = "cartesian"
     jitter: float = 0.0
     seed: int = 0
@@ -524,10 +525,11 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         if t not in boundary.TREATMENTS:
             _fail(f"study.treatments[{i}]",
                   f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")
-        if boundary.TREATMENTS[t].ghosts and not box:
-            _fail(f"study.treatments[{i}]",
-                  f"'{t}' builds mirror ghosts across flat faces: it needs an interval, "
-                  f"rectangle or box domain (ghosts on curved or polygonal walls: not yet)")
+        why = boundary.refusal(boundary.TREATMENTS[t], domain["kind"], dim,
+                               [operators.OPERATORS[k] for k in ops],
+                               "continuous" in formulations)
+        if why:
+            _fail(f"study.treatments[{i}]", f"'{t}' {why}")
         if boundary.TREATMENTS[t].needs_walls == periodic_all:
             _fail(f"study.treatments[{i}]",
                   f"'{t}' needs a domain with walls" if periodic_all else

@@ -25,7 +25,7 @@ import pandas as pd
 import scipy.sparse as sp
 
 from . import __version__, analysis, boundary, budget, neighbors, operators, twoscale
-from .boundary.images import make_images
+from .boundary.values import as_maps, settle
 from .fields import AnalyticField, NonFiniteError, require_finite
 from .geometry import make_domain
 from .kernels import get_kernel
@@ -61,27 +61,14 @@ def tasks(scene: Scene, vtu: str | None = None) -> list[dict]:
             for i in range(len(scene.levels))]
 
 
-@dataclass(frozen=True)
-class Setup:
-    """What a level shares between treatments and operators."""
-
-    domain: object
-    eps: float
-    x: np.ndarray          # the targets: the particles
-    volume: np.ndarray     # their volumes
-    y: np.ndarray          # the sources: the particles again, or quadrature nodes
-    radius: float
-    fluid: operators.Block
-    images: object | None
-    image_block: operators.Block | None
-    band: np.ndarray
-    seconds: float
+Setup = boundary.Context     # what a level shares between treatments and operators
 
 
 def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
             gauss: int | None = None, quad: int | None = None,
             band_only: bool = False) -> Setup:
-    """Particles, images (only when needed) and the one neighbour search per particle set.
+    """Particles, the parts the scene's treatments sum over (only those: images, a dummy layer,
+    a boundary quadrature) and one neighbour search per particle set.
 
     With ``gauss`` (points per cell and axis) the sources are Gauss nodes instead of the
     particles: the continuous formulation, evaluated at the same particles (``quadrature_cells``,
@@ -92,20 +79,24 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     domain = make_domain(scene.domain)
     kernel = get_kernel(kernel_name)
     parts = fill(domain, eps, scene.lattice, scene.jitter, scene.seed)
-    src = parts if gauss is None else quadrature(
-        domain, quadrature_cells(parts, h, quad or scene.quadrature), gauss)
+    cell = None if gauss is None else quadrature_cells(parts, h, quad or scene.quadrature)
+    src = parts if gauss is None else quadrature(domain, cell, gauss)
     radius = kernel.support(h)
     band = domain.wall_distance(parts.x) < radius
     x, volume = (parts.x[band], parts.volume[band]) if band_only else (parts.x, parts.volume)
     band = band[band] if band_only else band
-    ghosts = any(boundary.get_treatment(t).ghosts for t in scene.treatments)
+    needs = {k for t in scene.treatments for k in boundary.get_treatment(t).sources}
     fluid = operators.block(x, src.x, src.volume, kernel, h)
-    images = image_block = None
-    if ghosts or any(domain.periodic):
-        images = make_images(domain, src.x, src.volume, radius, walls=ghosts)
-        image_block = operators.block(x, images.y, images.volume, kernel, h)
-    return Setup(domain, parts.eps, x, volume, src.x, radius, fluid, images,
-                 image_block, band, time.perf_counter() - t0)
+    s = Setup(domain, kernel, h, parts.eps, x, volume, src.x, src.volume, radius, fluid, band,
+              gauss=gauss, cell=cell, mirror_ghosts="mirror" in needs,
+              params={"spacing": parts.eps, "mps_re": scene.mps_re})
+    s.image_part()
+    if "layer" in needs:
+        s.layer()
+    if "wall" in needs:
+        s.wall()
+    s.seconds = time.perf_counter() - t0
+    return s
 
 
 def quadrature_cells(parts, h: float, per_h: int) -> float:
@@ -157,56 +148,57 @@ def _ref_errors(field, x: np.ndarray, y: np.ndarray, op: operators.Assembled, ma
         return {f"ref_err_{r}": float(e[m].max()) if m.any() else float("nan")
                 for r, m in regions.items()}
     e_in, e_own = field.ref_err(y, "value"), field.ref_err(x, "value")
-    carried = op.bound([np.abs(P) @ e_in for P, _ in maps], e_own)
+    carried = op.bound([m.carry(e_in) for m in maps], e_own)
     e = e + field.ref_err(x, quantity) + carried
     return {f"ref_err_{r}": float(e[m].max()) if m.any() else float("nan")
             for r, m in regions.items()}
 
 
-def source_blocks(treatment: boundary.Treatment, s: Setup) -> list[operators.Block]:
-    """The blocks a treatment sums over: the fluid, the periodic images, and its ghosts if any;
-    every row divided by gamma_i for Shepard. Treatments that differ only in their extension
-    rule share these blocks (and so the assembled operators)."""
-    blocks = [s.fluid]
-    if s.images is not None:
-        keep = np.ones(s.images.n) if treatment.ghosts else (~s.images.wall_mask()).astype(float)
-        blocks.append(s.image_block.scaled(source_mask=keep))
-    if treatment.shepard:
-        gamma = sum(b.rowsum(b.w) for b in blocks)
-        blocks = [b.scaled(row_factor=1.0 / gamma) for b in blocks]
-    return blocks
+def source_blocks(treatment: boundary.Treatment, s: Setup,
+                  conditions: boundary.Conditions | bool = False) -> list[operators.Block]:
+    """The blocks a treatment sums over (``boundary.source_blocks``): the fluid, the periodic
+    images, and its ghosts, dummy layer or wall nodes if any; every row divided by gamma_i when
+    it renormalises. Treatments that close the support alike share these blocks (and so the
+    assembled operators)."""
+    return boundary.source_blocks(treatment, s, conditions)
 
 
-def value_maps(treatment: boundary.Treatment, s: Setup, field, neumann: bool):
-    """The affine maps u_b = P_b u + a_b from the fluid values onto each block's sources."""
-    m, ncomp = len(s.y), field.n_components
-    maps = [(sp.identity(m, format="csr"), np.zeros((m, ncomp)))]
-    if s.images is not None:
-        maps.append(boundary.extension(treatment, s.images, m, s.domain, field, neumann))
-    return maps
+def value_maps(treatment: boundary.Treatment, s: Setup, field,
+               conditions: boundary.Conditions | bool = False):
+    """The affine maps u_b = P_b u + a_b from the fluid values onto each block's sources
+    (``boundary.value_maps``); ``conditions``: the walls' kinds of data (True: Neumann data on
+    every wall)."""
+    return boundary.value_maps(treatment, s, field, conditions)
 
 
-def closure(treatment: boundary.Treatment, s: Setup, field, neumann: bool):
+def closure(treatment: boundary.Treatment, s: Setup, field,
+            conditions: boundary.Conditions | bool = False):
     """(blocks, maps): the source blocks a treatment sums over and the affine value maps
     u_b = P_b u + a_b onto them -- with ``operators.assemble`` and :func:`affine`, the
     treatment's operator on the fluid unknowns, M u + c."""
-    return source_blocks(treatment, s), value_maps(treatment, s, field, neumann)
+    return boundary.closure(treatment, s, field, conditions)
 
 
 def evaluate(op: operators.Assembled, maps, u: np.ndarray, own: np.ndarray | None = None
              ) -> np.ndarray:
     """The operator's values (n, n_out) for source values u (m, ncomp) — u_b = P_b u + a_b on each
-    block — and the targets' own values ``own`` (the same u when the sources are the particles)."""
-    return op.apply([P @ u + a for P, a in maps], u if own is None else own)
+    block, pair-dependent values folded in — and the targets' own values ``own`` (the same u
+    when the sources are the particles). ``maps``: ValueMaps, or (P, a) pairs."""
+    maps = as_maps(maps)
+    op = settle(op, maps)
+    return op.apply([m.apply(u) for m in maps], u if own is None else own)
 
 
 def affine(op: operators.Assembled, maps) -> tuple[sp.csr_matrix, np.ndarray]:
-    """M = sum_b R_b P_b + S and c = sum_b R_b a_b: the operator on the fluid unknowns,
-    component-major; the same coefficients as ``evaluate``, as a matrix (for stability)."""
+    """M = sum_b R_b P_b + S and c = sum_b R_b a_b (+ the pair-dependent constants): the
+    operator on the fluid unknowns, component-major; the same coefficients as ``evaluate``, as
+    a matrix (for stability)."""
+    maps = as_maps(maps)
+    op = settle(op, maps)
     R, S = op.matrices()
     ncomp = op.n_in
-    M = S + sum(Rb @ sp.kron(sp.identity(ncomp), P) for Rb, (P, _) in zip(R, maps))
-    c = sum(Rb @ a.T.ravel() for Rb, (_, a) in zip(R, maps))
+    M = S + sum(Rb @ m.full(ncomp) for Rb, m in zip(R, maps))
+    c = sum(Rb @ m.a.T.ravel() for Rb, m in zip(R, maps)) + op.constant()
     return M.tocsr(), c
 
 
@@ -234,7 +226,7 @@ def run_task(task: dict) -> list[dict]:
     s = prepare(scene, task["kernel"], level.h, eps, 5 if continuous else None, **where)
     coarse = prepare(scene, task["kernel"], level.h, eps, 3, **where) if continuous else None
     flds = fields(scene)
-    neumann = scene.field["boundary"] == "neumann"
+    conditions = boundary.Conditions.of(scene.field)
     n = len(s.x)
     regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
     setups = [s] if coarse is None else [s, coarse]
@@ -255,8 +247,8 @@ def run_task(task: dict) -> list[dict]:
                    "n_particles": n, "n_band": int(s.band.sum())}
             try:
                 row.update(_measure(form, boundary.get_treatment(tname), setups,
-                                    flds[form.acts_on], neumann, regions, shared, maps[tname],
-                                    arrays[tname]))
+                                    flds[form.acts_on], conditions, regions, shared,
+                                    maps[tname], arrays[tname]))
             except (np.linalg.LinAlgError, NonFiniteError) as e:   # singular moments, NaN
                 row.update({c: float("nan") for c in _MEASURED} | {"status": f"failed: {e}"})
             row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
@@ -274,38 +266,42 @@ _MEASURED = [f"{q}_{norm}_{region}" for q in ("err", "rel", "roundoff")
     "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "n_outside", "time_s"]
 
 
-def _values(form, treatment, s: Setup, field, neumann: bool, shared: tuple[dict, dict],
-            maps: dict):
+def _values(form, treatment, s: Setup, field, conditions: boundary.Conditions,
+            shared: tuple[dict, dict], maps: dict):
     """One form's values under one treatment on ``s``: (values, operator, assembly seconds,
     evaluation seconds). ``shared`` = (blocks, operators) is kept across the treatments that
     close the support alike (assembled once, timed once, the time charged to each); ``maps``
     (the extension maps) belongs to the treatment."""
     t0 = time.perf_counter()
     blocks, ops = shared
-    closing = (treatment.ghosts, treatment.shepard)
+    closing = treatment.closing + ((conditions.scalar, tuple(sorted(conditions.walls.items())))
+                                   if "wall" in treatment.sources else ())
     if closing not in blocks:
-        blocks[closing] = source_blocks(treatment, s)
+        blocks[closing] = source_blocks(treatment, s, conditions)
     if (closing, form) not in ops:
-        ops[(closing, form)] = (operators.assemble(form, blocks[closing], s.x),
+        ops[(closing, form)] = (operators.assemble(form, blocks[closing], s.x, **s.params),
                                 time.perf_counter() - t0)
     op, t_assemble = ops[(closing, form)]
     t1 = time.perf_counter()
     if form.acts_on not in maps:
-        maps[form.acts_on] = value_maps(treatment, s, field, neumann)
+        maps[form.acts_on] = value_maps(treatment, s, field, conditions)
+    op = settle(op, maps[form.acts_on])
     got = evaluate(op, maps[form.acts_on], field.value(s.y), field.value(s.x))
     return got, op, t_assemble, time.perf_counter() - t1
 
 
-def _measure(form, treatment, setups: list[Setup], field, neumann: bool, regions: dict,
-             shared: list[tuple[dict, dict]], maps: list[dict], arrays: dict) -> dict:
+def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.Conditions,
+             regions: dict, shared: list[tuple[dict, dict]], maps: list[dict],
+             arrays: dict) -> dict:
     """The error columns of one operator form under one treatment. ``setups`` is the particle
     setup, and for the continuous level also the 3-point quadrature whose difference from the
     5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each."""
     s = setups[0]
-    got, op, t_assemble, t_eval = _values(form, treatment, s, field, neumann, shared[0], maps[0])
+    got, op, t_assemble, t_eval = _values(form, treatment, s, field, conditions, shared[0],
+                                          maps[0])
     quad_err = None
     if len(setups) > 1:
-        got2 = _values(form, treatment, setups[1], field, neumann, shared[1], maps[1])[0]
+        got2 = _values(form, treatment, setups[1], field, conditions, shared[1], maps[1])[0]
         quad_err = np.linalg.norm(got - got2, axis=1)
     seconds = s.seconds + t_assemble + t_eval
     exact = form.exact(field, s.x).reshape(len(s.x), -1)
@@ -342,7 +338,7 @@ def _roundoff(op: operators.Assembled, maps, u_src: np.ndarray, u_own: np.ndarra
     carries eps_mach L, which moves a coefficient of a kernel of width ~R by eps_mach L/R of
     itself. An error at or below this level says nothing about the operator's order.
     """
-    sources = [np.abs(P @ u_src + a).max(axis=1) for P, a in maps]
+    sources = [np.abs(m.apply(u_src)).max(axis=1) for m in maps]
     size = op.bound(sources, np.abs(u_own).max(axis=1))
     terms = sum(b.pairs.n_pairs for b in op.blocks) / max(1, op.blocks[0].n_targets)
     return 4.0 * np.sqrt(max(terms, 1.0)) * np.finfo(float).eps * (1.0 + reach) * size

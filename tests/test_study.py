@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 import sphverify as sv
+import sphverify.boundary.context
 import sphverify.neighbors
 import sphverify.study
 from sphverify import boundary, operators, study
@@ -32,7 +33,8 @@ def user_treatment():
     """A user treatment without ghosts (Shepard under another name), removed afterwards."""
     name = "test-user-shepard"
     assert name not in boundary.TREATMENTS
-    t = sv.register_treatment(boundary.Treatment(name, "test copy of shepard", shepard=True))
+    t = sv.register_treatment(boundary.Treatment(name, "test copy of shepard",
+                                                 renormalise="discrete"))
     yield t
     boundary.TREATMENTS.pop(name, None)
 
@@ -121,13 +123,13 @@ def test_laplacian_scene_assembles_it_once_per_treatment_and_level(make_scene_di
 
 
 def _count_images(d: dict) -> tuple[mock.Mock, list]:
-    returned, original = [], sphverify.study.make_images
+    returned, original = [], sphverify.boundary.context.images
 
     def record(*args, **kwargs):
         returned.append(original(*args, **kwargs))
         return returned[-1]
 
-    with mock.patch.object(sphverify.study, "make_images", side_effect=record) as spy:
+    with mock.patch.object(sphverify.boundary.context, "images", side_effect=record) as spy:
         sv.run(sv.scene_from_dict(d))
     return spy, returned
 

@@ -1,12 +1,25 @@
 """Boundary treatments: how the kernel support is closed at a wall.
 
-A treatment says which source sets the operator sums over and what values they carry:
-the fluid always; periodic images always (they are the domain itself); mirror ghosts when the
-treatment builds them, with values from an extension rule; and whether every row is renormalised
-by the Shepard factor gamma_i = sum_j V_j W_ij over the fluid (Shepard 1968), which is the kernel
-replacement W_ij -> W_ij / gamma_i (so a Bonet-Lok corrected operator is unchanged by it).
+A treatment is one module of its family, built from small shared parts (``boundary.context``):
 
-Register a treatment in one call: ``register_treatment(Treatment(...))``.
+* **sources** it sums over besides the fluid: ``"mirror"`` (the mirror images of the fluid
+  across the walls: box faces, curved walls, polygon edges and corners), ``"layer"`` (a fixed
+  layer of dummy particles outside the walls), ``"wall"`` (a boundary quadrature on the walls,
+  for boundary-integral terms). Periodic images are always summed over (they are the domain
+  itself);
+* **values** on those sources (``Treatment.values``): affine maps of the fluid values
+  (``boundary.values.ValueMap``), pair-dependent where the treatment needs it
+  (``PairValues``: Takeda's ghost value depends on the target), so that M u + c stays exact;
+* **row terms**: renormalisation of every row by the Shepard factor gamma_i, ``"discrete"``
+  (sum_j V_j W_ij over the fluid: Shepard 1968) or ``"analytic"`` (int_Omega W_h(x_i - y) dy),
+  as the kernel replacement W_ij -> W_ij / gamma_i (so a Bonet-Lok corrected operator is
+  unchanged by it); and the boundary integrals, which the operator forms give the wall
+  quadrature's nodes (``operators.Block.channel``, ``OperatorForm.wall_terms``).
+
+Adding a treatment is one module with one ``register_treatment(Treatment(...))`` call; a
+treatment registered in a user's module reaches process workers through ``sphverify.plugins``.
+Treatments that close the support alike (``Treatment.closing``) share the assembled operators;
+only their values differ.
 """
 
 from __future__ import annotations
@@ -14,41 +27,66 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
-import scipy.sparse as sp
+from ..operators import Block, Wall
+from . import values as _values
+from .conditions import Conditions
+from .context import Context
+from .mirror import extension
 
-from ..geometry import Box, Face
-from .images import Images
+__all__ = ["Treatment", "TREATMENTS", "register_treatment", "get_treatment", "source_blocks",
+           "extension",
+           "value_maps", "closure", "refusal", "Context", "Conditions", "SOURCES"]
 
-__all__ = ["Treatment", "TREATMENTS", "register_treatment", "get_treatment", "extension"]
-
-
-# rule(face, pre, a, b, g, dn) -> (a, b): the affine value map a + b u_source after reflecting
-# the points ``pre`` across ``face``, given the boundary value g (m, ncomp) at their feet and the
-# outward normal derivative dn there (None unless boundary = "neumann").
-Rule = Callable
+SOURCES = ("mirror", "layer", "wall")
 
 
 @dataclass(frozen=True)
 class Treatment:
-    """A boundary treatment.
+    """A boundary treatment (see the module docstring).
 
     Attributes
     ----------
     name : registry name used in scenes.
-    description : one line for ``sphverify list``.
-    ghosts : builds mirror ghosts across walls (their values from ``rule``).
-    shepard : renormalise every row by gamma_i.
-    rule : the extension rule for ghost values (None without ghosts).
+    description : one line for ``sphverify list``: the formula and its source.
+    sources : the source sets beyond the fluid, from SOURCES.
+    values : ``values(ctx, part, field, conditions) -> ValueMap | None`` for the parts "images"
+        (the mirror ghosts: use ``boundary.mirror.extension``) and "layer"; None leaves a part's
+        default (periodic images copy their source; the ghosts of a treatment without
+        "mirror" are masked out).
+    renormalise : None, "discrete" or "analytic": every row divided by that gamma_i.
     needs_walls : False only for ``none``, the free-space control on a fully periodic domain.
     """
 
     name: str
     description: str
-    ghosts: bool = False
-    shepard: bool = False
-    rule: Rule | None = None
+    sources: tuple[str, ...] = ()
+    values: Callable | None = None
+    renormalise: str | None = None
     needs_walls: bool = True
+
+    def __post_init__(self):
+        bad = [s for s in self.sources if s not in SOURCES]
+        if bad:
+            raise ValueError(f"treatment '{self.name}': unknown source(s) {bad} "
+                             f"(valid: {', '.join(SOURCES)})")
+        if self.renormalise not in (None, "discrete", "analytic"):
+            raise ValueError(f"treatment '{self.name}': renormalise must be None, 'discrete' "
+                             f"or 'analytic', not {self.renormalise!r}")
+
+    @property
+    def closing(self) -> tuple:
+        """What the assembled operators depend on: treatments with the same closing share them."""
+        return (tuple(sorted(self.sources)), self.renormalise)
+
+    @property
+    def ghosts(self) -> bool:
+        """True when the treatment sums over sources outside the domain."""
+        return "mirror" in self.sources or "layer" in self.sources
+
+    @property
+    def shepard(self) -> bool:
+        """True when every row is divided by gamma_i."""
+        return self.renormalise is not None
 
 
 TREATMENTS: dict[str, Treatment] = {}
@@ -67,59 +105,91 @@ def get_treatment(name: str) -> Treatment:
             f"unknown treatment '{name}' (valid: {', '.join(sorted(TREATMENTS))})") from None
 
 
-def _move(face: Face, x: np.ndarray, length: float, inverse: bool = False) -> np.ndarray:
-    """Reflect across a wall, or translate across a periodic face (backwards if ``inverse``)."""
-    if not face.periodic:
-        return face.reflect(x)
-    y = x.copy()
-    y[:, face.axis] -= (-1.0 if inverse else 1.0) * face.side * length
-    return y
+def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool) -> str | None:
+    """Why ``t`` cannot run on a domain of ``kind`` in ``dim`` dimensions with the operator
+    ``forms`` (and the continuous level, ``continuous``), or None."""
+    box = kind in ("interval", "rectangle", "box")
+    if t.ghosts and kind == "mesh":
+        return "builds sources outside the walls: it needs a domain whose walls are known " \
+               "(interval, rectangle, box, disc, ball, annulus, lshape), not a mesh"
+    if t.ghosts and not box and dim == 3:
+        return "mirror images and dummy layers are built for boxes, and for 2-D curved and " \
+               "polygonal walls"
+    if ("wall" in t.sources or t.renormalise == "analytic") and dim == 3:
+        return "the boundary quadrature and the exact gamma are built in 1-D and 2-D"
+    if "wall" in t.sources and kind == "mesh":
+        return "the boundary quadrature needs walls that are flat faces, polygon edges or circles"
+    if "wall" in t.sources:
+        missing = [f"{f.operator}/{f.variant}" for f in forms if not f.wall_terms]
+        if missing:
+            return f"adds boundary integrals, which {', '.join(missing)} does not define"
+    if t.renormalise == "analytic" and kind == "mesh":
+        return "the exact gamma needs walls that are flat faces, polygon edges or circles"
+    return None
 
 
-def _chain(t: Treatment, faces: tuple[Face, ...], pre: list[np.ndarray], box: Box, field,
-           neumann: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(a, b) with  u_image = a + b u(pre[0]): the extended field after ``faces``.
-
-    ``pre[k]`` is the position before face k. The boundary value g a rule needs at the foot of
-    ``pre[k]`` on face k is the *extended* field there: the foot is mapped back through the earlier
-    faces onto the boundary and the earlier rules are applied to it (so a corner ghost of the
-    antisymmetric rule is the doubly odd extension, 4 u(0,0) - 2 u(x,0) - 2 u(0,y) + u(x,y)).
-    """
-    a = np.zeros((len(pre[0]), field.n_components))
-    b = np.ones(len(pre[0]))
-    for k, (face, x) in enumerate(zip(faces, pre)):
-        if face.periodic:
-            continue
-        back = face.foot(x)
-        for f in reversed(faces[:k]):
-            back = _move(f, back, box.lengths[f.axis], inverse=True)
-        back = np.clip(back, box.lo, box.hi)            # on the boundary, up to round-off
-        route = [back]
-        for f in faces[:k]:
-            route.append(_move(f, route[-1], box.lengths[f.axis]))
-        ga, gb = _chain(t, faces[:k], route, box, field, neumann)
-        g = ga + gb[:, None] * field.value(back)
-        dn = field.normal_derivative(back, face.normal(len(x), x.shape[1])) if neumann else None
-        a, b = t.rule(face, x, a, b, g, dn)
-    return a, b
+def _fluid_side(ctx: Context) -> list[Block]:
+    """The blocks of the fluid itself: the particles and their periodic copies (the images with
+    the mirror ghosts masked out)."""
+    out = [ctx.fluid]
+    p = ctx.image_part()
+    if p is not None:
+        img, blk = p
+        out.append(blk.scaled(source_mask=(~img.wall_mask()).astype(float)))
+    return out
 
 
-def extension(t: Treatment, images: Images, n_fluid: int, box: Box, field, neumann: bool):
-    """The map from fluid values to image values, u_img = P u + a.
+def _wall_blocks(ctx: Context, conditions: Conditions) -> list[Block]:
+    """The boundary quadrature's two channels: the wall values and the wall fluxes."""
+    nodes, blk = ctx.wall()
+    dirichlet = (conditions.kinds(nodes.wall, vector=False) == "dirichlet").astype(float)
+    info = Wall(nodes.normal, ctx.targets()[2], dirichlet)
+    return [Block(blk.pairs, blk.dx, blk.w, blk.f, blk.y, channel, info)
+            for channel in ("value", "flux")]
 
-    Periodic images copy their source (P = 1, a = 0); ghosts follow ``t.rule`` face by face
-    (a treatment without a rule leaves its ghosts unused: they are masked out of its sums).
-    Returns (P, a): P (m, n_fluid) sparse, the same for every component, and a (m, ncomp).
-    """
-    m = images.n
-    a = np.zeros((m, field.n_components))
-    b = np.ones(m)
-    if t.rule is not None:
-        for g in images.groups:
-            if g.has_wall:
-                a[g.start:g.stop], b[g.start:g.stop] = _chain(t, g.faces, list(g.pre), box,
-                                                              field, neumann)
-    return sp.csr_matrix((b, (np.arange(m), images.source)), shape=(m, n_fluid)), a
+
+def source_blocks(t: Treatment, ctx: Context, conditions: Conditions | bool = False
+                  ) -> list[Block]:
+    """The blocks ``t`` sums over, in the order of ``value_maps``: the fluid, the images (the
+    ghosts masked out unless ``t`` uses them), the dummy layer, the wall's value and flux nodes;
+    every row divided by gamma_i when ``t`` renormalises."""
+    conditions = Conditions.of(conditions)
+    mirror = "mirror" in t.sources and ctx.has_images
+    fluid = _fluid_side(ctx) if not mirror or t.renormalise == "discrete" else None
+    blocks = [ctx.fluid, ctx.image_block] if mirror else list(fluid)
+    if "layer" in t.sources:
+        blocks.append(ctx.layer()[1])
+    if "wall" in t.sources:
+        blocks += _wall_blocks(ctx, conditions)
+    if t.renormalise is None:
+        return blocks
+    gamma = (sum(b.rowsum(b.w) for b in fluid) if t.renormalise == "discrete"
+             else ctx.gamma())
+    return [b.scaled(row_factor=1.0 / gamma) for b in blocks]
+
+
+def value_maps(t: Treatment, ctx: Context, field, conditions: Conditions | bool = False
+               ) -> list[_values.ValueMap]:
+    """The affine maps u_b = P_b u + a_b from the fluid values onto each block's sources."""
+    conditions = Conditions.of(conditions)
+    n, ncomp = len(ctx.y), field.n_components
+    maps = [_values.copy(n, ncomp)]
+    own = t.values or (lambda *args: None)
+    if ctx.has_images:
+        m = own(ctx, "images", field, conditions) if "mirror" in t.sources else None
+        maps.append(m or extension(None, ctx.images, n, ctx.domain, field, conditions))
+    if "layer" in t.sources:
+        maps.append(own(ctx, "layer", field, conditions))
+    if "wall" in t.sources:
+        nodes = ctx.wall()[0]
+        maps.append(_values.data(field.value(nodes.y), n))
+        maps.append(_values.data(field.normal_derivative(nodes.y, nodes.normal), n))
+    return maps
+
+
+def closure(t: Treatment, ctx: Context, field, conditions: Conditions | bool = False):
+    """(blocks, maps): the source blocks ``t`` sums over and the affine value maps onto them."""
+    return source_blocks(t, ctx, conditions), value_maps(t, ctx, field, conditions)
 
 
 from . import ghosts, truncation  # noqa: E402,F401  (registration at import)

@@ -1,10 +1,15 @@
-"""Image particles of a box: periodic copies and mirror ghosts across flat walls.
+"""Image particles: periodic copies and mirror ghosts across walls.
 
-For every fluid particle closer than ``radius`` to a face, an image is made by translating across a
-periodic face (x -> x - side L e_axis) or reflecting across a wall; near an edge or corner, by
-composing one such map per axis (corner ghosts of a rectangle or box: reflect across both walls).
-Each image keeps its source particle and the chain of faces that made it, so that an extension rule
-can give its value as an affine function a + b u_source of the source's value.
+Box: for every fluid particle closer than ``radius`` to a face, an image is made by translating
+across a periodic face (x -> x - side L e_axis) or reflecting across a wall; near an edge or
+corner, by composing one such map per axis (corner ghosts of a rectangle or box: reflect across
+both walls). Curved walls and polygons (``mirror_images``): every particle within ``radius`` of a
+wall is reflected through its closest point on that wall (y = 2 foot - x, the image's volume the
+source's times the reflection's volume factor, ``geometry.Sphere.jacobian``); at a convex corner
+of a polygon across both edges; an image is kept where it lies outside the domain and belongs to
+the mirror that made it (``domain.owner``: outside a re-entrant corner, the nearer edge).
+Each image keeps its source particle and the chain of mirrors that made it, so that an extension
+rule can give its value as an affine function a + b u_source of the source's value.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import numpy as np
 
 from ..geometry import Box, Face
 
-__all__ = ["ImageGroup", "Images", "make_images"]
+__all__ = ["ImageGroup", "Images", "make_images", "mirror_images", "images"]
 
 
 @dataclass(frozen=True)
@@ -90,3 +95,43 @@ def make_images(box: Box, x: np.ndarray, volume: np.ndarray, radius: float,
     y = np.concatenate(ys) if ys else np.zeros((0, box.dim))
     src = np.concatenate(sources) if sources else np.zeros(0, np.int64)
     return Images(y, src, volume[src], tuple(groups))
+
+
+def mirror_images(domain, x: np.ndarray, volume: np.ndarray, radius: float) -> Images:
+    """The mirror ghosts of a domain with curved or polygonal walls (module docstring)."""
+    mirrors = domain.mirrors()
+    chains = [(k, (w,)) for k, w in enumerate(mirrors.walls)]
+    chains += [(len(mirrors.walls) + c, tuple(mirrors.walls[i] for i in pair))
+               for c, pair in enumerate(mirrors.corners)]
+    ys, sources, vols, groups, start = [], [], [], [], 0
+    for label, chain in chains:
+        near = np.ones(len(x), bool)
+        for m in chain:
+            d = m.distance(x)
+            near &= (d >= 0.0) & (d < radius)
+        idx = np.flatnonzero(near)
+        pos, pre, factor = x[idx], [], np.ones(len(idx))
+        for m in chain:
+            pre.append(pos)
+            factor = factor * m.jacobian(pos)
+            pos = m.reflect(pos)
+        keep = domain.owner(pos) == label
+        idx, pos, factor = idx[keep], pos[keep], factor[keep]
+        pre = [p[keep] for p in pre]
+        ys.append(pos)
+        sources.append(idx)
+        vols.append(volume[idx] * factor)
+        groups.append(ImageGroup(chain, start, start + len(idx), tuple(pre)))
+        start += len(idx)
+    y = np.concatenate(ys) if ys else np.zeros((0, domain.dim))
+    src = np.concatenate(sources).astype(np.int64) if sources else np.zeros(0, np.int64)
+    vol = np.concatenate(vols) if vols else np.zeros(0)
+    return Images(y, src, vol, tuple(groups))
+
+
+def images(domain, x: np.ndarray, volume: np.ndarray, radius: float, walls: bool) -> Images:
+    """The images of any domain: a box's periodic copies (and its mirror ghosts if ``walls``),
+    or the mirror ghosts of a curved or polygonal domain."""
+    if isinstance(domain, Box):
+        return make_images(domain, x, volume, radius, walls)
+    return mirror_images(domain, x, volume, radius)

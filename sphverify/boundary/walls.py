@@ -1,0 +1,290 @@
+"""Boundary quadrature on the walls, and the exact Shepard factor gamma(x) = int_Omega W_h(x - y).
+
+**Wall quadrature.** The boundary integrals of a target x, oint f(y) W_h(x - y) dS, run over the
+walls within its support. Each target gets its own nodes: on every wall piece (a flat face or a
+polygon edge, a circle) the part within the support is split where |x - y| crosses a knot of the
+kernel (r = k h, k = 1, 2, ...: every built-in kernel is a polynomial or smooth between them) and
+each panel gets an 8-point Gauss-Legendre rule (in arc length on a flat wall, in angle on a
+circle). So the integrals are exact to ~1e-12 on flat walls and circles alike for smooth data,
+with no node where the target cannot see it. In 1-D the walls are points (the integral is the
+value there). 3-D walls: not built (a scene asking for them is refused).
+
+**Exact gamma.** In 1-D gamma(x) = H(x - lo) - H(x - hi), H(t) = int_-inf^t W. In 2-D
+gamma(x) = int_0^(R h) W_h(r) 2 pi r sigma(x, r) dr, where sigma is the fraction of the circle of
+radius r around x inside the domain: the circle crosses each wall where r equals the distance to
+its line (or the circle's own intersection angles), so the arcs between the crossing angles are
+wholly inside or outside and sigma is exact; the r-integral is split at the knots, at the walls'
+distances and at the corners' (where sigma has a square-root or a kink) and each panel is mapped
+by r = a + (b - a)(1 - cos pi t)/2, which makes the square-root ends smooth, with 16 Gauss points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import Box, Polygon, Sphere
+from ..neighbors import INDEX, Pairs
+
+__all__ = ["WallNodes", "wall_nodes", "exact_gamma", "pieces"]
+
+_G8 = np.polynomial.legendre.leggauss(8)
+_G16 = np.polynomial.legendre.leggauss(16)
+
+
+@dataclass(frozen=True)
+class WallNodes:
+    """Per-target boundary quadrature: node positions, areas (weights), outward normals, the
+    name of each node's wall, and the pairs (every target with its own nodes)."""
+
+    y: np.ndarray
+    area: np.ndarray
+    normal: np.ndarray
+    wall: np.ndarray
+    pairs: Pairs
+
+
+@dataclass(frozen=True)
+class _Segment:
+    """A flat wall piece: point p, unit tangent t, outward normal n, extent [t0, t1] along t
+    from p (infinite along a periodic axis)."""
+
+    p: np.ndarray
+    t: np.ndarray
+    n: np.ndarray
+    t0: float
+    t1: float
+    name: str
+
+
+def pieces(domain) -> list:
+    """The walls of a 2-D domain as flat segments and circles (geometry.Sphere)."""
+    if isinstance(domain, Box):
+        out = []
+        for f in domain.walls:
+            other = 1 - f.axis
+            p = np.zeros(2)
+            p[f.axis] = f.position
+            n = np.zeros(2)
+            n[f.axis] = f.side
+            t = np.zeros(2)
+            t[other] = 1.0
+            ext = ((-np.inf, np.inf) if domain.periodic[other]
+                   else (domain.lo[other], domain.hi[other]))
+            out.append(_Segment(p, t, n, ext[0], ext[1], f.name))
+        return out
+    if isinstance(domain, Polygon):
+        out = []
+        for w, (a, b) in zip(domain.mirrors().walls, zip(*domain._edges())):
+            e = b - a
+            length = float(np.linalg.norm(e))
+            out.append(_Segment(np.asarray(a, float), e / length, np.asarray(w.outward),
+                                0.0, length, w.name))
+        return out
+    return list(domain.mirrors().walls)      # Ball (2-D) and Annulus: circles
+
+
+def _vertices(domain) -> np.ndarray:
+    """Points where two walls meet (sigma has a kink where the circle passes them)."""
+    if isinstance(domain, Polygon):
+        return np.asarray(domain.vertices, float)
+    if isinstance(domain, Box) and not any(domain.periodic):
+        return np.array([[a, b] for a in (domain.lo[0], domain.hi[0])
+                         for b in (domain.lo[1], domain.hi[1])])
+    return np.zeros((0, 2))
+
+
+def _knots(kernel, h: float) -> np.ndarray:
+    return h * np.arange(1, int(np.ceil(kernel.radius_scale)))
+
+
+def _panels(lo: np.ndarray, hi: np.ndarray, breaks: np.ndarray, rule) -> tuple:
+    """Gauss nodes and weights on [lo, hi] (per row) split at ``breaks`` (rows of candidates,
+    clipped into the interval): (nodes (n, P*g), weights (n, P*g))."""
+    g, gw = rule
+    edges = np.sort(np.concatenate([lo[:, None], np.clip(breaks, lo[:, None], hi[:, None]),
+                                    hi[:, None]], axis=1), axis=1)
+    a, b = edges[:, :-1], edges[:, 1:]
+    t = 0.5 * (b - a)[..., None] * (g + 1.0) + a[..., None]
+    w = 0.5 * (b - a)[..., None] * gw
+    shape = (len(lo), t.shape[1] * t.shape[2])
+    return t.reshape(shape), w.reshape(shape)
+
+
+def _graded(d: np.ndarray, reach: float) -> np.ndarray:
+    """Offsets 0, d, 2d, 4d, ... < reach from the foot (rows padded with reach): the integrand
+    W(sqrt(d^2 + t^2)) varies on the scale d near the foot of a target close to the wall, so the
+    panels there are graded geometrically (exponential convergence of the Gauss rules)."""
+    d = np.maximum(np.abs(d), 1e-12 * reach)
+    J = int(np.clip(np.ceil(np.log2(reach / d.min())), 0, 48)) + 1
+    steps = d[:, None] * 2.0 ** np.arange(J)[None, :]
+    return np.concatenate([np.zeros((len(d), 1)), np.minimum(steps, reach)], axis=1)
+
+
+def _segment_nodes(seg: _Segment, x: np.ndarray, reach: float, knots: np.ndarray):
+    """Nodes on a flat segment for targets x: (target index, t) and weights."""
+    d = (seg.p - x) @ seg.n                          # signed distance to the line
+    s = (x - seg.p) @ seg.t                          # foot parameter
+    half = np.sqrt(np.maximum(reach**2 - d**2, 0.0))
+    lo, hi = np.maximum(s - half, seg.t0), np.minimum(s + half, seg.t1)
+    live = (np.abs(d) < reach) & (hi > lo)
+    idx = np.flatnonzero(live)
+    k = np.sqrt(np.maximum(knots[None, :] ** 2 - d[idx, None] ** 2, 0.0))
+    grade = _graded(d[idx], reach) if len(idx) else np.zeros((0, 1))
+    near = np.concatenate([k, grade], axis=1)
+    t, w = _panels(lo[idx], hi[idx], np.concatenate([s[idx, None] - near, s[idx, None] + near],
+                                                    1), _G8)
+    pos = seg.p + t[..., None] * seg.t
+    return idx, pos, w, np.broadcast_to(seg.n, pos.shape)
+
+
+def _circle_nodes(c: Sphere, x: np.ndarray, reach: float, knots: np.ndarray):
+    """Nodes on a circle wall for targets x: angle panels where the circle is within reach."""
+    rel = x - np.asarray(c.center)
+    rho = np.linalg.norm(rel, axis=1)
+    phi = np.arctan2(rel[:, 1], rel[:, 0])
+    R0 = c.radius
+
+    def half(r):
+        cos = (rho[:, None] ** 2 + R0**2 - r**2) / (2.0 * rho[:, None] * R0)
+        return np.arccos(np.clip(cos, -1.0, 1.0))
+
+    top = half(np.array([reach]))[:, 0]
+    live = (top > 0) & (np.abs(rho - R0) < reach)
+    idx = np.flatnonzero(live)
+    k = half(knots)[idx] if len(knots) else np.zeros((len(idx), 0))
+    grade = _graded(np.abs(rho - R0)[idx] / R0, np.pi) if len(idx) else np.zeros((0, 1))
+    k = np.concatenate([k, grade], axis=1)
+    lo, hi = phi[idx] - top[idx], phi[idx] + top[idx]
+    theta, w = _panels(lo, hi, np.concatenate([phi[idx, None] - k, phi[idx, None] + k], 1), _G8)
+    e = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    return idx, np.asarray(c.center) + R0 * e, w * R0, c.sign * e
+
+
+def wall_nodes(domain, x: np.ndarray, kernel, h: float) -> WallNodes:
+    """The per-target boundary quadrature of the targets ``x`` (module docstring)."""
+    dim = x.shape[1]
+    reach = kernel.support(h)
+    if dim == 1:
+        walls = [(f.position, float(f.side), f.name) for f in domain.walls]
+        rows, ys, normals, names = [], [], [], []
+        for pos, side, name in walls:
+            idx = np.flatnonzero(np.abs(x[:, 0] - pos) < reach)
+            rows.append(idx)
+            ys.append(np.full((len(idx), 1), pos))
+            normals.append(np.full((len(idx), 1), side))
+            names.append(np.full(len(idx), name, dtype=object))
+        area = [np.ones(len(r)) for r in rows]
+    elif dim == 2:
+        knots = _knots(kernel, h)
+        rows, ys, area, normals, names = [], [], [], [], []
+        for piece in pieces(domain):
+            make = _segment_nodes if isinstance(piece, _Segment) else _circle_nodes
+            idx, pos, w, nrm = make(piece, x, reach, knots)
+            keep = w > 0
+            counts = keep.sum(axis=1)
+            rows.append(np.repeat(idx, counts))
+            ys.append(pos[keep])
+            area.append(w[keep])
+            normals.append(nrm[keep])
+            names.append(np.full(int(counts.sum()), piece.name, dtype=object))
+    else:
+        raise NotImplementedError("boundary quadrature on 3-D walls is not built")
+    rows = np.concatenate(rows).astype(np.int64)
+    order = np.argsort(rows, kind="stable")
+    y = np.concatenate(ys)[order]
+    counts = np.bincount(rows, minlength=len(x))
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    pairs = Pairs(indptr, np.arange(len(y), dtype=INDEX), len(y))
+    return WallNodes(y, np.concatenate(area)[order], np.concatenate(normals)[order],
+                     np.concatenate(names)[order], pairs)
+
+
+def _mass_1d(kernel, s: np.ndarray, h: float) -> np.ndarray:
+    """int_0^s W_h (1-D), s >= 0, by 8-point Gauss on the pieces between knots."""
+    edges = np.concatenate([[0.0], _knots(kernel, h)])
+    out = np.zeros(len(s))
+    g, gw = _G8
+    for a, b in zip(edges, np.append(edges[1:], kernel.support(h))):
+        top = np.clip(s, a, b)
+        t = a + 0.5 * (top - a)[:, None] * (g + 1.0)
+        out += (0.5 * (top - a)[:, None] * gw * kernel.value(t, h, 1)).sum(axis=1)
+    return out
+
+
+def _inside(domain, pts: np.ndarray) -> np.ndarray:
+    """Inside the domain, a periodic axis counting as unbounded."""
+    if isinstance(domain, Box):
+        walled = ~np.asarray(domain.periodic)
+        lo, hi = np.asarray(domain.lo)[walled], np.asarray(domain.hi)[walled]
+        q = pts[..., walled]
+        return np.all((q >= lo) & (q <= hi), axis=-1)
+    return domain.contains(pts.reshape(-1, 2)).reshape(pts.shape[:-1])
+
+
+def _sigma(domain, walls: list, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Fraction of the circle of radius r (n, m) around x (n, 2) inside the domain."""
+    angles = []
+    for w in walls:
+        if isinstance(w, _Segment):
+            d = ((w.p - x) @ w.n)[:, None]
+            cos = d / r
+            base = np.arctan2(w.n[1], w.n[0])
+        else:
+            rel = x - np.asarray(w.center)
+            rho = np.linalg.norm(rel, axis=1)[:, None]
+            cos = (w.radius**2 - rho**2 - r**2) / (2.0 * rho * r)
+            base = np.arctan2(rel[:, 1], rel[:, 0])[:, None] + 0.0 * r
+        ok = np.abs(cos) <= 1.0
+        a = np.arccos(np.clip(cos, -1.0, 1.0))
+        for s in (-1.0, 1.0):
+            angles.append(np.where(ok, base + s * a, np.nan))
+    theta = np.sort(np.mod(np.stack(angles, axis=-1), 2 * np.pi), axis=-1)   # nan last
+    theta = np.where(np.isnan(theta), 2 * np.pi, theta)
+    edges = np.concatenate([np.zeros(r.shape + (1,)), theta, np.full(r.shape + (1,), 2 * np.pi)],
+                           axis=-1)
+    mid = 0.5 * (edges[..., 1:] + edges[..., :-1])
+    pts = x[:, None, None, :] + r[..., None, None] * np.stack([np.cos(mid), np.sin(mid)], -1)
+    inside = _inside(domain, pts)
+    return np.sum(inside * (edges[..., 1:] - edges[..., :-1]), axis=-1) / (2 * np.pi)
+
+
+def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
+    """gamma(x) = int_Omega W_h(x - y) dy at the targets (module docstring); 1-D and 2-D."""
+    reach = kernel.support(h)
+    gamma = np.ones(len(x))
+    near = domain.wall_distance(x) < reach
+    if not near.any():
+        return gamma
+    xs = x[near]
+    if x.shape[1] == 1:
+        def H(t):
+            return 0.5 + np.sign(t) * _mass_1d(kernel, np.minimum(np.abs(t), reach), h)
+        gamma[near] = H(xs[:, 0] - domain.lo[0]) - H(xs[:, 0] - domain.hi[0])
+        return gamma
+    if x.shape[1] != 2:
+        raise NotImplementedError("the exact Shepard factor is built in 1-D and 2-D")
+    walls = pieces(domain)
+    breaks = [np.broadcast_to(_knots(kernel, h), (len(xs), len(_knots(kernel, h))))]
+    for w in walls:
+        if isinstance(w, _Segment):
+            breaks.append(np.abs((w.p - xs) @ w.n)[:, None])
+        else:
+            rho = np.linalg.norm(xs - np.asarray(w.center), axis=1)
+            breaks += [np.abs(rho - w.radius)[:, None], (rho + w.radius)[:, None]]
+    vertices = _vertices(domain)
+    if len(vertices):
+        breaks.append(np.linalg.norm(xs[:, None, :] - vertices[None], axis=2))
+    g, gw = _G16
+    t = 0.5 * (g + 1.0)
+    edges = np.sort(np.clip(np.concatenate([np.zeros((len(xs), 1)), *breaks,
+                                            np.full((len(xs), 1), reach)], axis=1), 0, reach),
+                    axis=1)
+    a, b = edges[:, :-1, None], edges[:, 1:, None]
+    r = a + (b - a) * 0.5 * (1.0 - np.cos(np.pi * t))
+    dr = (b - a) * 0.5 * np.pi * np.sin(np.pi * t) * 0.5 * gw
+    r, dr = r.reshape(len(xs), -1), dr.reshape(len(xs), -1)
+    sigma = _sigma(domain, walls, xs, np.maximum(r, 1e-300))
+    gamma[near] = np.sum(kernel.value(r, h, 2) * 2 * np.pi * r * sigma * dr, axis=1)
+    return gamma
