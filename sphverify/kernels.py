@@ -19,11 +19,14 @@ where ``w`` and ``dwdq`` accept numpy arrays of q (such a kernel takes the numpy
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numba
 import numpy as np
+
+from . import plugins
 
 __all__ = ["Kernel", "KERNELS", "register_kernel", "get_kernel", "CompiledShape",
            "compiled_shape", "shape_pair", "pair_weights"]
@@ -80,8 +83,10 @@ KERNELS: dict[str, Kernel] = {}
 
 
 def register_kernel(kernel: Kernel) -> Kernel:
-    """Add ``kernel`` to the registry (replacing one of the same name) and return it."""
+    """Add ``kernel`` to the registry (replacing one of the same name) and return it; a
+    registration from a user's module names that module as a plugin (``sphverify.plugins``)."""
     KERNELS[kernel.name] = kernel
+    plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return kernel
 
 

@@ -35,6 +35,7 @@ JCP 136; Cleary & Monaghan 1999, JCP 148):
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from typing import Callable
 
@@ -42,7 +43,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from . import neighbors
+from . import neighbors, plugins
 from .jit import both, pick
 from .kernels import Kernel, compiled_shape, pair_weights
 from .neighbors import Pairs
@@ -55,11 +56,14 @@ __all__ = ["Block", "Wall", "Entry", "Assembled", "OperatorForm", "OPERATORS",
 class Wall:
     """What a block of wall quadrature nodes carries besides its pairs: the outward unit normal
     at every node, the wall distance of every target, and 1.0 on the nodes of walls with
-    Dirichlet data (0.0 where the wall gives Neumann data)."""
+    Dirichlet data (0.0 where the wall gives Neumann data). With ``pair_depth`` the distance a
+    wall term divides by is that of each pair, |(x_i - y_s) . n_s|, kept above ``pair_depth``
+    (Ferrand et al. 2013's wall-shear term), instead of the target's own wall distance."""
 
     normal: np.ndarray      # (n_sources, d)
     depth: np.ndarray       # (n_targets,)
     dirichlet: np.ndarray   # (n_sources,)
+    pair_depth: float = 0.0  # > 0: the wall distance of a pair is max(|x_is . n_s|, pair_depth)
 
 
 @dataclass(frozen=True)
@@ -468,7 +472,12 @@ def _morris_kernel(b: Block) -> np.ndarray:
         return b.product(b.f, -2.0)
     j = b.pairs.indices
     if b.channel == "value":
-        return 2.0 * b.w * b.wall.dirichlet[j] / b.wall.depth[b.pairs.rows]
+        if b.wall.pair_depth > 0:
+            depth = np.maximum(np.abs(np.einsum("ij,ij->i", b.dx, b.wall.normal[j])),
+                               b.wall.pair_depth)
+        else:
+            depth = b.wall.depth[b.pairs.rows]
+        return 2.0 * b.w * b.wall.dirichlet[j] / depth
     return 2.0 * b.w * (1.0 - b.wall.dirichlet[j])
 
 
@@ -542,7 +551,10 @@ OPERATORS: dict[tuple[str, str], OperatorForm] = {}
 
 
 def register_operator(form: OperatorForm) -> OperatorForm:
+    """Add ``form`` to the registry; a registration from a user's module names that module as a
+    plugin (``sphverify.plugins``), so process workers load it."""
     OPERATORS[(form.operator, form.variant)] = form
+    plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return form
 
 

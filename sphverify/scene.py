@@ -25,7 +25,7 @@ from typing import Any
 
 import tomllib
 
-from . import boundary, operators
+from . import boundary, operators, plugins
 from .fields import AnalyticField, FieldError
 from .geometry import make_domain
 from .kernels import KERNELS
@@ -432,7 +432,12 @@ def _portable(data: dict, domain: dict) -> dict:
 
 
 def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
-    """Validate a scene given as a plain dict (the parsed TOML)."""
+    """Validate a scene given as a plain dict (the parsed TOML); the plugin modules named in the
+    environment are loaded first (``sphverify.plugins``), so their names are known."""
+    try:
+        plugins.load_environment()
+    except plugins.PluginError as e:
+        raise SceneError(str(e)) from None
     _check_keys(data, {"name", "dim", "description", "domain", "field", "discretization",
                        "study"}, "")
     name = _get(data, "name", str, "")

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 import scipy.sparse as sp
 
-from . import __version__, analysis, boundary, budget, neighbors, operators, twoscale
+from . import __version__, analysis, boundary, budget, neighbors, operators, plugins, twoscale
 from .boundary.values import as_maps, settle
 from .fields import AnalyticField, NonFiniteError, require_finite
 from .geometry import make_domain
@@ -216,8 +216,10 @@ def run_task(task: dict) -> list[dict]:
     measurement at the same h), ``treatments`` and ``operators`` (subsets of the scene's, as
     ``"operator/variant"``), ``quadrature`` (cells per h of the continuous level),
     ``band_only`` (evaluate at the band particles alone), ``role`` (``"main"``,
-    ``"companion"`` or ``"map"``, copied to every row).
+    ``"companion"`` or ``"map"``, copied to every row), ``plugins`` (module names to import
+    first: ``sphverify.plugins``).
     """
+    plugins.load(task.get("plugins", ()))
     scene = scene_from_dict(task["scene"])
     level = scene.levels[task["resolution"]]
     continuous = task["level"] == "continuous"

@@ -24,9 +24,11 @@ only their values differ.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from typing import Callable
 
+from .. import plugins
 from ..operators import Block, Wall
 from . import values as _values
 from .conditions import Conditions
@@ -34,8 +36,7 @@ from .context import Context
 from .mirror import extension
 
 __all__ = ["Treatment", "TREATMENTS", "register_treatment", "get_treatment", "source_blocks",
-           "extension",
-           "value_maps", "closure", "refusal", "Context", "Conditions", "SOURCES"]
+           "value_maps", "closure", "extension", "refusal", "Context", "Conditions", "SOURCES"]
 
 SOURCES = ("mirror", "layer", "wall")
 
@@ -55,6 +56,9 @@ class Treatment:
         "mirror" are masked out).
     renormalise : None, "discrete" or "analytic": every row divided by that gamma_i.
     needs_walls : False only for ``none``, the free-space control on a fully periodic domain.
+    adjust_blocks : ``adjust_blocks(blocks, ctx) -> blocks``, a change to the shared blocks
+        before renormalisation (USAW's per-pair wall distance); such a treatment shares its
+        assembled operators with no other.
     """
 
     name: str
@@ -63,6 +67,7 @@ class Treatment:
     values: Callable | None = None
     renormalise: str | None = None
     needs_walls: bool = True
+    adjust_blocks: Callable | None = None
 
     def __post_init__(self):
         bad = [s for s in self.sources if s not in SOURCES]
@@ -76,7 +81,8 @@ class Treatment:
     @property
     def closing(self) -> tuple:
         """What the assembled operators depend on: treatments with the same closing share them."""
-        return (tuple(sorted(self.sources)), self.renormalise)
+        return (tuple(sorted(self.sources)), self.renormalise,
+                self.name if self.adjust_blocks else None)
 
     @property
     def ghosts(self) -> bool:
@@ -93,7 +99,10 @@ TREATMENTS: dict[str, Treatment] = {}
 
 
 def register_treatment(t: Treatment) -> Treatment:
+    """Add ``t`` to the registry (replacing one of the same name); a registration from a user's
+    module names that module as a plugin (``sphverify.plugins``), so process workers load it."""
     TREATMENTS[t.name] = t
+    plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return t
 
 
@@ -161,6 +170,8 @@ def source_blocks(t: Treatment, ctx: Context, conditions: Conditions | bool = Fa
         blocks.append(ctx.layer()[1])
     if "wall" in t.sources:
         blocks += _wall_blocks(ctx, conditions)
+    if t.adjust_blocks is not None:
+        blocks = t.adjust_blocks(blocks, ctx)
     if t.renormalise is None:
         return blocks
     gamma = (sum(b.rowsum(b.w) for b in fluid) if t.renormalise == "discrete"
@@ -192,4 +203,4 @@ def closure(t: Treatment, ctx: Context, field, conditions: Conditions | bool = F
     return source_blocks(t, ctx, conditions), value_maps(t, ctx, field, conditions)
 
 
-from . import ghosts, truncation  # noqa: E402,F401  (registration at import)
+from . import dummy, ghosts, integral, takeda, truncation  # noqa: E402,F401  (registration)
