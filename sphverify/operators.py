@@ -84,6 +84,7 @@ class Block:
     y: np.ndarray         # (n_sources, d) source positions
     channel: str = "volume"
     wall: Wall | None = None
+    volume: np.ndarray | None = None   # (n_sources,) V_j (or a node's area), unscaled
 
     @property
     def surface(self) -> bool:
@@ -138,7 +139,7 @@ class Block:
         sm = np.ones(0) if source_mask is None else np.ascontiguousarray(source_mask, float)
         w, f = np.empty(n), np.empty(n)
         pick(_csr_scale, n)(p.indptr, p.indices, self.w, self.f, rf, sm, w, f)
-        return Block(p, self.dx, w, f, self.y, self.channel, self.wall)
+        return Block(p, self.dx, w, f, self.y, self.channel, self.wall, self.volume)
 
 
 def _csr_matvec_py(indptr, indices, data, v):
@@ -280,7 +281,7 @@ def block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, kernel: Kernel, h: f
         return make_block(x, y, volume, neighbors.pairs(x, y, kernel.support(h)), kernel, h)
     p, dx, w, f = neighbors.search(x, y, kernel.support(h), volume, sid,
                                    kernel.norm[dim] / h**dim, h)
-    return Block(p, dx.T, w, f, y)
+    return Block(p, dx.T, w, f, y, volume=volume)
 
 
 def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, kernel: Kernel,
@@ -298,7 +299,7 @@ def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, k
         pick(_pair_block, n)(pairs.indptr, pairs.indices, np.ascontiguousarray(x, float),
                              np.ascontiguousarray(y, float),
                              np.ascontiguousarray(volume, float), sid, c, h, dx, w, f)
-        return Block(pairs, dx.T, w, f, y)
+        return Block(pairs, dx.T, w, f, y, volume=volume)
     rows, cols = pairs.rows, pairs.indices
     dx = x[rows] - y[cols]
     r2 = dx[:, 0] * dx[:, 0]
@@ -310,7 +311,7 @@ def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, k
     v = volume[cols] * c
     w = v * shape(q)
     f = np.divide(v * slope(q), r * h, out=np.zeros_like(r), where=r > 0)
-    return Block(pairs, dx, w, f, y)
+    return Block(pairs, dx, w, f, y, volume=volume)
 
 
 @dataclass(frozen=True)
@@ -509,8 +510,10 @@ class OperatorForm:
     note: str = ""
     order: int = 0
     quantity: str = "value"        # what a reference must supply: value | gradient | ...
-    wall_terms: bool = False       # gives wall quadrature nodes their boundary-integral terms
+    wall_terms: bool = False       # gives wall nodes boundary-integral terms (else: coefficient 0)
     params: tuple[str, ...] = ()   # keywords of ``build`` that ``assemble`` passes (e.g. MPS radii)
+    renormalisable: bool = True    # built from the kernel (False: MPS weights; W/gamma is moot)
+    by_family: bool = True         # included when a scene names the operator alone ("gradient")
 
     def scale(self, field, x: np.ndarray, exact: np.ndarray, length: float) -> float:
         """The size that relative errors divide by, taken from the field over the particles.
@@ -570,12 +573,33 @@ def assemble(form: OperatorForm, blocks: list[Block], x_t: np.ndarray, **params)
     """Build ``form`` on ``blocks`` with target positions ``x_t``; ``params`` holds what some
     forms need beyond the pairs (``spacing``, the particle spacing; ``mps_re``, the MPS radii in
     units of it), of which each form gets the keys it names in ``OperatorForm.params``."""
-    if any(b.surface for b in blocks) and not form.wall_terms:
-        raise ValueError(f"{form.operator}/{form.variant} has no boundary-integral terms")
     missing = [k for k in form.params if k not in params]
     if missing:
         raise ValueError(f"{form.operator}/{form.variant} needs {', '.join(missing)}")
-    return form.build(blocks, x_t.shape[1], x_t, **{k: params[k] for k in form.params})
+    kw = {k: params[k] for k in form.params}
+    if form.wall_terms or not any(b.surface for b in blocks):
+        return form.build(blocks, x_t.shape[1], x_t, **kw)
+    return _without_walls(form, blocks, x_t, kw)
+
+
+def _without_walls(form: OperatorForm, blocks: list[Block], x_t: np.ndarray, kw: dict
+                   ) -> Assembled:
+    """A form without boundary-integral terms on blocks that include wall nodes: built on the
+    volume blocks, the wall nodes given zero coefficients (the sum over the fluid alone)."""
+    keep = [i for i, b in enumerate(blocks) if not b.surface]
+    if "values" in kw:
+        kw = kw | {"values": [kw["values"][i] for i in keep] + [kw["values"][-1]]}
+    inner = form.build([blocks[i] for i in keep], x_t.shape[1], x_t, **kw)
+    entries = []
+    for row in inner.entries:
+        out = []
+        for e in row:
+            coef = [np.zeros(b.pairs.n_pairs) for b in blocks]
+            for i, c in zip(keep, e.coef):
+                coef[i] = c
+            out.append(Entry(coef, e.diag, e.const))
+        entries.append(out)
+    return Assembled(entries, blocks)
 
 
 def _exact_gradient(field, x):
@@ -602,3 +626,6 @@ register_operator(OperatorForm("laplacian", "cleary", "vector", _cleary,
                                "equals lap u only for divergence-free fields "
                                "(its limit is lap u + 2 grad div u)", order=2,
                                quantity="laplacian"))
+
+
+from . import laplacians, mps  # noqa: E402,F401  (their forms register at import)

@@ -9,9 +9,11 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
                       | mesh (file, relative to the scene file)
     [field]           kind = "analytic": u = "expr" and/or v = ["expr", ...];
                       kind = "poisson" | "stokes" | "heat": the fem.ReferenceProblem keys;
-                      boundary = "dirichlet" | "neumann" (the data the ghost rules use)
+                      boundary = "dirichlet" | "neumann" | "robin" or a table per wall name
+                      (the data the ghost rules use), vector_boundary = "no-slip" |
+                      "free-slip" | "neumann" (or per wall), robin_coefficients = [a, b]
     [discretization]  kernels, h, and one path: h_over_eps | eps_exponent (+ eps_coefficient) |
-                      eps (a list, with a single h); lattice, jitter, seed
+                      eps (a list, with a single h); lattice, jitter, seed; mps_re
     [study]           operators ("gradient": every variant, "gradient/difference": one),
                       treatments, levels = ["discrete", "continuous"]?, quadrature?
 """
@@ -41,7 +43,9 @@ DOMAIN_DIM = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "ball": 3, "an
               "lshape": 2, "mesh": None}
 DOMAIN_KINDS = tuple(DOMAIN_DIM)
 FIELD_KINDS = ("analytic", "poisson", "stokes", "heat")
-BOUNDARY_KINDS = ("dirichlet", "neumann")
+BOUNDARY_KINDS = boundary.conditions.SCALAR_KINDS
+VECTOR_KINDS = boundary.conditions.VECTOR_KINDS
+CONDITION_KEYS = {"boundary", "vector_boundary", "robin_coefficients"}
 LATTICES = ("cartesian", "hexagonal", "jittered")
 
 
@@ -206,11 +210,55 @@ def fem_domain(domain: dict) -> dict:
     return dict(domain)
 
 
+def _wall_names(domain: dict, dim: int) -> list[str]:
+    """The names a per-wall condition table may use (geometry: box faces 'x-', 'x+', ...; the
+    annulus 'inner', 'outer'; the L-shape's edges 'e0'..'e5'; a disc or ball 'wall')."""
+    kind = domain["kind"]
+    if kind in ("interval", "rectangle", "box"):
+        return ["xyz"[k] + s for k in range(dim) for s in "-+" if not domain["periodic"][k]]
+    if kind == "annulus":
+        return ["inner", "outer"]
+    if kind == "lshape":
+        return [f"e{k}" for k in range(6)]
+    return ["wall"]
+
+
+def _condition(t: dict, key: str, kinds, walls: list[str], default):
+    """A condition key: one kind, or a table of kinds per wall name (``default`` for the rest)."""
+    value = _get(t, key, (str, dict), "field", default)
+    if value is None or isinstance(value, str):
+        if value is not None and value not in kinds:
+            _fail(f"field.{key}", f"unknown value '{value}' (valid: {', '.join(kinds)})")
+        return value
+    for name, v in value.items():
+        if name != "default" and name not in walls:
+            _fail(f"field.{key}.{name}", f"no such wall (valid: default, {', '.join(walls)})")
+        if v not in kinds:
+            _fail(f"field.{key}.{name}", f"unknown value {v!r} (valid: {', '.join(kinds)})")
+    return dict(value)
+
+
+def _conditions(t: dict, domain: dict, dim: int) -> dict:
+    """The validated wall-condition keys of ``[field]`` (boundary.conditions)."""
+    walls = _wall_names(domain, dim)
+    out = {"boundary": _condition(t, "boundary", BOUNDARY_KINDS, walls, "dirichlet")}
+    vector = _condition(t, "vector_boundary", VECTOR_KINDS, walls, None)
+    if vector is not None:
+        out["vector_boundary"] = vector
+    if "robin_coefficients" in t:
+        ab = _floats(_get(t, "robin_coefficients", list, "field"), "field.robin_coefficients")
+        if len(ab) != 2 or ab[1] == 0:
+            _fail("field.robin_coefficients",
+                  f"expected [a, b] with b != 0 (a u + b du/dn = g), got {ab!r}")
+        out["robin_coefficients"] = ab
+    return out
+
+
 def _field(t: dict, dim: int, domain: dict) -> dict:
     kind = _get(t, "kind", str, "field", "analytic", choices=FIELD_KINDS)
-    boundary_kind = _get(t, "boundary", str, "field", "dirichlet", choices=BOUNDARY_KINDS)
+    conditions = _conditions(t, domain, dim)
     if kind != "analytic":
-        _check_keys(t, {"kind", "boundary"} | FEM_KEYS, "field")
+        _check_keys(t, {"kind"} | CONDITION_KEYS | FEM_KEYS, "field")
         from .fem import FEMError, ReferenceProblem
 
         if any(domain.get("periodic", [])):
@@ -220,9 +268,9 @@ def _field(t: dict, dim: int, domain: dict) -> dict:
                                        **{k: v for k, v in t.items() if k in FEM_KEYS})
         except (FEMError, FieldError, TypeError) as e:
             _fail("field", str(e).splitlines()[0])
-        return {"kind": kind, "boundary": boundary_kind, "problem": problem.to_dict()}
-    _check_keys(t, {"kind", "u", "v", "boundary"}, "field")
-    out = {"kind": kind, "boundary": boundary_kind}
+        return {"kind": kind, **conditions, "problem": problem.to_dict()}
+    _check_keys(t, {"kind", "u", "v"} | CONDITION_KEYS, "field")
+    out = {"kind": kind, **conditions}
     if "u" not in t and "v" not in t:
         _fail("field", "needs a scalar field u = \"...\" or a vector field v = [...]")
     for key in ("u", "v"):
@@ -397,6 +445,8 @@ def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
                 _fail(f"study.operators[{i}]",
                       f"unknown variant '{variant}' of {op} (valid: {', '.join(valid)})")
             forms = [f for f in forms if f.variant == variant]
+        else:
+            forms = [f for f in forms if f.by_family]
         usable = [f for f in forms if (f.acts_on == "scalar" and has_u)
                   or (f.acts_on == "vector" and has_v)]
         if not usable:
@@ -408,6 +458,20 @@ def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
                                            "already named by an earlier entry")
         out += [(f.operator, f.variant) for f in usable]
     return out
+
+
+def _check_mps_reach(ops, kernels, levels, mps_re) -> None:
+    """MPS forms sum over the pairs of the kernel's support: it must reach their radius
+    re = mps_re x eps at every level."""
+    mps = [f"{o}/{v}" for o, v in ops if "mps_re" in operators.OPERATORS[(o, v)].params]
+    if not mps:
+        return
+    for i, lv in enumerate(levels):
+        for k in kernels:
+            if KERNELS[k].support(lv.h) < max(mps_re) * lv.eps * (1.0 + 1e-9):
+                _fail(f"discretization (level {i})",
+                      f"{mps[0]} needs the support of {k} ({KERNELS[k].support(lv.h):g}) to "
+                      f"reach re = {max(mps_re):g} eps = {max(mps_re) * lv.eps:g}: raise h/eps")
 
 
 def _mesh_bounds(domain: dict, dim: int):
@@ -455,7 +519,12 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     _check_periodic(domain, fld, dim)
     disc = data["discretization"]
     _check_keys(disc, {"kernels", "h", "h_over_eps", "eps_exponent", "eps_coefficient", "eps",
-                       "lattice", "jitter", "seed"}, "discretization")
+                       "lattice", "jitter", "seed", "mps_re"}, "discretization")
+    mps_re = tuple(_floats(_get(disc, "mps_re", list, "discretization", [2.1, 3.1]),
+                           "discretization.mps_re"))
+    if len(mps_re) != 2 or min(mps_re) <= 0:
+        _fail("discretization.mps_re", "expected two positive radii in units of the spacing "
+                                       f"(gradient-divergence, Laplacian), got {list(mps_re)!r}")
     kernels = _get(disc, "kernels", list, "discretization")
     for i, k in enumerate(kernels):
         if not isinstance(k, str):
@@ -541,6 +610,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                   f"'{t}' is the free-space control: it needs a fully periodic domain")
     if not ops or not treatments:
         _fail("study", "name at least one operator and one treatment")
+    _check_mps_reach(ops, kernels, levels, mps_re)
     two_scale = _get(study, "two_scale", bool, "study", False)
     if two_scale and (not box or periodic_all or "discrete" not in formulations
                       or path == "fixed-h"):
@@ -550,7 +620,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(formulations),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
-                 two_scale=two_scale, description=_get(data, "description", str, "", ""),
+                 two_scale=two_scale, mps_re=mps_re,
+                 description=_get(data, "description", str, "", ""),
                  source=_portable(data, domain))
 
 

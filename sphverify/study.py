@@ -179,6 +179,19 @@ def closure(treatment: boundary.Treatment, s: Setup, field,
     return boundary.closure(treatment, s, field, conditions)
 
 
+def assemble(form: operators.OperatorForm, s: Setup, blocks: list[operators.Block], maps=None,
+             field=None) -> operators.Assembled:
+    """``form`` on ``blocks`` at the level ``s``: what the form needs beyond the pairs comes from
+    the level (``s.params``: the spacing, the MPS radii) and, for a form that depends on the
+    values it is applied to (``"values"`` in ``form.params``: Koshizuka's min), from ``field``
+    through the treatment's ``maps``."""
+    params = dict(s.params)
+    if "values" in form.params:
+        params["values"] = [m.apply(field.value(s.y)) for m in as_maps(maps)] + [
+            field.value(s.x)]
+    return operators.assemble(form, blocks, s.x, **params)
+
+
 def evaluate(op: operators.Assembled, maps, u: np.ndarray, own: np.ndarray | None = None
              ) -> np.ndarray:
     """The operator's values (n, n_out) for source values u (m, ncomp) — u_b = P_b u + a_b on each
@@ -280,16 +293,20 @@ def _values(form, treatment, s: Setup, field, conditions: boundary.Conditions,
                                    if "wall" in treatment.sources else ())
     if closing not in blocks:
         blocks[closing] = source_blocks(treatment, s, conditions)
-    if (closing, form) not in ops:
-        ops[(closing, form)] = (operators.assemble(form, blocks[closing], s.x, **s.params),
-                                time.perf_counter() - t0)
-    op, t_assemble = ops[(closing, form)]
+    key = closing
+    if "values" in form.params:     # a form that depends on the values: this treatment's own
+        if form.acts_on not in maps:
+            maps[form.acts_on] = value_maps(treatment, s, field, conditions)
+        key = closing + (treatment.name,)
+    if (key, form) not in ops:
+        ops[(key, form)] = (assemble(form, s, blocks[closing], maps.get(form.acts_on), field),
+                            time.perf_counter() - t0)
+    op, t_assemble = ops[(key, form)]
     t1 = time.perf_counter()
     if form.acts_on not in maps:
         maps[form.acts_on] = value_maps(treatment, s, field, conditions)
-    op = settle(op, maps[form.acts_on])
     got = evaluate(op, maps[form.acts_on], field.value(s.y), field.value(s.x))
-    return got, op, t_assemble, time.perf_counter() - t1
+    return got, settle(op, maps[form.acts_on]), t_assemble, time.perf_counter() - t1
 
 
 def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.Conditions,

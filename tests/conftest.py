@@ -68,7 +68,7 @@ def operator_matrix(setup: study.Setup, treatment: str, operator: str, variant: 
     """(M, c): the operator on the fluid values is M @ u + c (vectors component-major)."""
     blocks, maps = close(setup, treatment, field, neumann)
     form = operators.get_operator(operator, variant)
-    return study.affine(operators.assemble(form, blocks, setup.x), maps)
+    return study.affine(study.assemble(form, setup, blocks, maps, field), maps)
 
 
 def apply_operator(setup: study.Setup, treatment: str, operator: str, variant: str,

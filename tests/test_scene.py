@@ -89,7 +89,7 @@ BAD = [
     ("hexagonal-in-1d", 1, _set("discretization", lattice="hexagonal"),
      "discretization.lattice:", ["2-D"]),
     ("vector-wrong-length", 2, _set("field", v=["x"]), "field.v:", ["2 expression"]),
-    ("unknown-boundary", 1, _set("field", boundary="robin"), "field.boundary:",
+    ("unknown-boundary", 1, _set("field", boundary="slippery"), "field.boundary:",
      ["dirichlet", "neumann"]),
     ("missing-name", 1, lambda d: d.pop("name"), "name:", ["missing"]),
 ]

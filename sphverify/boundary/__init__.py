@@ -128,10 +128,10 @@ def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool) -> str |
         return "the boundary quadrature and the exact gamma are built in 1-D and 2-D"
     if "wall" in t.sources and kind == "mesh":
         return "the boundary quadrature needs walls that are flat faces, polygon edges or circles"
-    if "wall" in t.sources:
-        missing = [f"{f.operator}/{f.variant}" for f in forms if not f.wall_terms]
-        if missing:
-            return f"adds boundary integrals, which {', '.join(missing)} does not define"
+    if t.renormalise:
+        moot = [f"{f.operator}/{f.variant}" for f in forms if not f.renormalisable]
+        if moot:
+            return f"divides the kernel by gamma, which {', '.join(moot)} does not use"
     if t.renormalise == "analytic" and kind == "mesh":
         return "the exact gamma needs walls that are flat faces, polygon edges or circles"
     return None
@@ -153,7 +153,7 @@ def _wall_blocks(ctx: Context, conditions: Conditions) -> list[Block]:
     nodes, blk = ctx.wall()
     dirichlet = (conditions.kinds(nodes.wall, vector=False) == "dirichlet").astype(float)
     info = Wall(nodes.normal, ctx.targets()[2], dirichlet)
-    return [Block(blk.pairs, blk.dx, blk.w, blk.f, blk.y, channel, info)
+    return [Block(blk.pairs, blk.dx, blk.w, blk.f, blk.y, channel, info, blk.volume)
             for channel in ("value", "flux")]
 
 

@@ -1,8 +1,8 @@
 """Wall conditions: which boundary data each wall gives, per field (scene key ``[field]
-boundary``, ``vector_boundary``, ``robin``).
+boundary``, ``vector_boundary``, ``robin_coefficients``).
 
 Scalar fields: ``dirichlet`` (the value g), ``neumann`` (du/dn), ``robin`` (a u + b du/dn = g,
-with ``robin = [a, b]``). Vector fields, component by component in the wall's frame:
+with ``robin_coefficients = [a, b]``). Vector fields, component by component in the wall's frame:
 ``no-slip`` (every component given: the Dirichlet condition of each), ``free-slip`` (the normal
 component given, the tangential ones free: zero normal derivative), ``neumann``. A kind may be
 given per wall by name (``"x-"``, ``"outer"``, ``"e2"``, ...; see ``geometry``), with
@@ -48,7 +48,7 @@ class Conditions:
             vector, vwalls = vb.get("default"), vb
         return cls(scalar, vector, {k: v for k, v in walls.items() if k != "default"},
                    {k: v for k, v in vwalls.items() if k != "default"},
-                   tuple(spec.get("robin", (1.0, 1.0))))
+                   tuple(spec.get("robin_coefficients", (1.0, 1.0))))
 
     def kind(self, wall: str, vector: bool) -> str:
         """The kind of data on the wall named ``wall`` for a scalar or a vector field."""

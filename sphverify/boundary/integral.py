@@ -15,10 +15,12 @@ The operator sums over the fluid and over a boundary quadrature of the walls
   interpolation  the Shepard interpolation
 
 (docs/theory.md §4.6; the forms' own terms are in ``operators``: ``_grad_kernel``,
-``_morris_kernel``). The wall data are the field's exact trace u_w and flux du/dn at the nodes.
-The difference, symmetric and corrected forms take the wall term with their own u_i term (the
-corrected form's moment includes oint W n (x) (y - x_i) dS, which makes it exact for linear
-fields with the wall term).
+``_morris_kernel``). A form that defines no boundary term (``OperatorForm.wall_terms`` False:
+the Cleary, Espanol-Revenga, Schwaiger and Fatehi-Manzari Laplacians) is the renormalised sum
+over the fluid alone under these treatments. The wall data are the field's exact trace u_w and
+flux du/dn at the nodes. The difference, symmetric and corrected forms take the wall term with
+their own u_i term (the corrected form's moment includes oint W n (x) (y - x_i) dS, which makes
+it exact for linear fields with the wall term).
 
   boundary-integral           gamma = sum_j V_j W_ij over the fluid (discrete): the discrete
                               volume sum against an exact boundary term, the two-scale trap of
@@ -27,7 +29,7 @@ fields with the wall term).
   usaw                        the unified semi-analytical wall (Kulasegaram 2004, Ferrand 2013):
                               gamma exact from the wall geometry, the wall term per segment
                               (grad gamma_as = int_s W n dS), and the Laplacian's wall-shear
-                              term divided by each pair's normal distance max(|x_is . n|, eps)
+                              term divided by each pair's normal distance max(|x_is . n|, eps/1000)
                               (equal to d_i on a flat wall); its gradient in Ferrand's form is
                               ``gradient/symmetric`` under it: sum (p_a + p_b) ... + sum_s
                               (p_a + p_s) grad gamma_as
@@ -50,11 +52,11 @@ register_treatment(Treatment(
 
 def _usaw_walls(blocks, ctx):
     """The wall blocks with each pair's own normal distance in the Laplacian's wall term."""
-    return [replace(b, wall=replace(b.wall, pair_depth=ctx.eps)) if b.surface else b
+    return [replace(b, wall=replace(b.wall, pair_depth=1e-3 * ctx.eps)) if b.surface else b
             for b in blocks]
 
 
 register_treatment(Treatment(
     "usaw", "Kulasegaram 2004 / Ferrand 2013: exact gamma from the wall segments, "
-    "grad gamma_as wall terms, wall shear over max(|r.n|, eps)", sources=("wall",),
+    "grad gamma_as wall terms, wall shear over each pair's normal distance", sources=("wall",),
     renormalise="analytic", adjust_blocks=_usaw_walls))

@@ -131,15 +131,16 @@ def extended(rule: Rule, walls: tuple, x: np.ndarray, domain, field,
 def _dn(rule: Rule, walls: tuple, foot: np.ndarray, normal: np.ndarray, scale: float, domain,
         field, conditions: Conditions) -> np.ndarray:
     """Outward normal derivative at ``foot`` of the field extended across ``walls``: the field's
-    own without earlier walls, else a one-sided second-order difference of the extended field
-    along the normal, (3 e(0) - 4 e(-delta) + e(-2 delta)) / (2 delta), delta = 1e-4 ``scale``
-    (its error ~ delta^2 u''' and ~ eps_mach u / delta, both ~1e-10 of the field's scale)."""
+    own without earlier walls, else the fourth-order one-sided difference of the extended field
+    along the normal, (25 e0 - 48 e1 + 36 e2 - 16 e3 + 3 e4) / (12 delta) with e_k its value
+    k delta inside, delta = 1e-3 ``scale`` (its error ~ delta^4 u^(5) / 5 and
+    ~ 10 eps_mach u / delta, both ~1e-12 of the field's scale)."""
     if not walls:
         return field.normal_derivative(foot, normal)
-    delta = 1e-4 * scale
+    delta = 1e-3 * scale
     e = [extended(rule, walls, foot - k * delta * normal, domain, field, conditions)
-         for k in range(3)]
-    return (3.0 * e[0] - 4.0 * e[1] + e[2]) / (2.0 * delta)
+         for k in range(5)]
+    return (25.0 * e[0] - 48.0 * e[1] + 36.0 * e[2] - 16.0 * e[3] + 3.0 * e[4]) / (12.0 * delta)
 
 
 def _chain(rule: Rule, walls: tuple, pre: list[np.ndarray], domain, field,
