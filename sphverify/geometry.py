@@ -302,8 +302,8 @@ class Polygon:
         v = np.asarray(self.vertices, float)
         return v, np.roll(v, -1, axis=0)
 
-    def contains(self, x: np.ndarray) -> np.ndarray:
-        """Even-odd rule (points on an edge count as inside through the distance test)."""
+    def interior(self, x: np.ndarray) -> np.ndarray:
+        """The even-odd rule alone (a point on an edge may fall either way)."""
         a, b = self._edges()
         inside = np.zeros(len(x), bool)
         for p, q in zip(a, b):
@@ -311,7 +311,11 @@ class Polygon:
             with np.errstate(divide="ignore", invalid="ignore"):
                 xs = p[0] + (x[:, 1] - p[1]) * (q[0] - p[0]) / (q[1] - p[1])
             inside ^= crosses & (x[:, 0] < xs)
-        return inside | (self.wall_distance(x) < 1e-12)
+        return inside
+
+    def contains(self, x: np.ndarray) -> np.ndarray:
+        """Even-odd rule (points on an edge count as inside through the distance test)."""
+        return self.interior(x) | (self.wall_distance(x) < 1e-12)
 
     def wall_distance(self, x: np.ndarray) -> np.ndarray:
         """Distance to the nearest edge."""

@@ -133,13 +133,16 @@ class Block:
     def scaled(self, row_factor: np.ndarray | None = None,
                source_mask: np.ndarray | None = None) -> "Block":
         """Rows scaled by ``row_factor`` (Shepard) and/or pairs to masked-out sources zeroed:
-        w and f times s_ij = row_factor_i source_mask_j (dx and the pairs are shared)."""
+        w and f times s_ij = row_factor_i source_mask_j (dx and the pairs are shared); the
+        volumes of masked-out sources become 0 (forms that weigh pairs by V_j alone, MPS)."""
         p, n = self.pairs, len(self.w)
         rf = np.ones(0) if row_factor is None else np.ascontiguousarray(row_factor, float)
         sm = np.ones(0) if source_mask is None else np.ascontiguousarray(source_mask, float)
         w, f = np.empty(n), np.empty(n)
         pick(_csr_scale, n)(p.indptr, p.indices, self.w, self.f, rf, sm, w, f)
-        return Block(p, self.dx, w, f, self.y, self.channel, self.wall, self.volume)
+        volume = self.volume if source_mask is None or self.volume is None else \
+            self.volume * np.asarray(source_mask, float)
+        return Block(p, self.dx, w, f, self.y, self.channel, self.wall, volume)
 
 
 def _csr_matvec_py(indptr, indices, data, v):

@@ -3,7 +3,8 @@
 Conventions (docs/theory.md §1.1): the ``cartesian`` lattice puts particles at the cell centres of
 a grid of spacing eps aligned with the domain, so a flat wall is eps/2 from the first row, and each
 particle's volume is its cell's. On each axis the spacing is L / round(L / eps), so that both walls
-sit half a cell away; the spacing actually used is reported.
+sit half a cell away; the spacing actually used is reported. The ``polar`` lattice (discs and
+annuli) does the same for circles: rings dr/2 from the walls.
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Box
+from .geometry import Ball, Box
 
-__all__ = ["ParticleSet", "LATTICES", "fill", "quadrature", "layer"]
+__all__ = ["ParticleSet", "LATTICES", "fill", "quadrature", "layer", "polar"]
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,37 @@ def jittered(box: Box, eps: float, jitter: float = 0.25, seed: int = 0) -> Parti
 LATTICES = {"cartesian": cartesian, "hexagonal": hexagonal, "jittered": jittered}
 
 
+def _rings(center, radii: np.ndarray, dr: float) -> ParticleSet:
+    """Rings of particles at ``radii``: round(2 pi r / dr) equal arcs each (at least 3), the
+    particle at each arc's middle, alternate rings turned by half an arc; volume r dtheta dr."""
+    pts, vols = [], []
+    for k, r in enumerate(radii):
+        n = max(3, int(round(2.0 * np.pi * r / dr)))
+        theta = (np.arange(n) + 0.5 * (k % 2)) * 2.0 * np.pi / n
+        pts.append(np.asarray(center) + r * np.stack([np.cos(theta), np.sin(theta)], axis=1))
+        vols.append(np.full(n, 2.0 * np.pi / n * r * dr))
+    x = np.concatenate(pts) if pts else np.zeros((0, 2))
+    return ParticleSet(x, np.concatenate(vols) if vols else np.zeros(0), (dr, dr))
+
+
+def _ring_spacing(domain, eps: float) -> tuple[float, float, float]:
+    """(inner, outer, dr): the radial extent of a disc or annulus and its ring spacing
+    (width / round(width / eps), so that both walls sit half a spacing from the nearest ring)."""
+    inner, outer = (0.0, domain.radius) if isinstance(domain, Ball) else (domain.inner,
+                                                                        domain.outer)
+    return inner, outer, (outer - inner) / max(1, round((outer - inner) / eps))
+
+
+def polar(domain, eps: float) -> ParticleSet:
+    """A disc or annulus filled with rings of particles conforming to its circles: rings at
+    inner + (k + 1/2) dr, so that the walls sit dr/2 from the nearest ring as a box's walls sit
+    eps/2 from a cartesian lattice, and the mirror images of the rings through a wall (with the
+    reflection's volume factor) are the rings continued; volumes r dtheta dr sum to the area."""
+    inner, outer, dr = _ring_spacing(domain, eps)
+    k = np.arange(round((outer - inner) / dr))
+    return _rings(domain.center, inner + (k + 0.5) * dr, dr)
+
+
 def fill(domain, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
          seed: int = 0) -> ParticleSet:
     """Fill ``domain`` with particles of spacing ~eps on the named lattice.
@@ -92,6 +124,8 @@ def fill(domain, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
     """
     if isinstance(domain, Box):
         return LATTICES[lattice](domain, eps, jitter=jitter, seed=seed)
+    if lattice == "polar":
+        return polar(domain, eps)
     if lattice != "cartesian":
         raise ValueError(f"the {lattice} lattice needs a box domain")
     lo, hi = np.asarray(domain.lo), np.asarray(domain.hi)
@@ -135,14 +169,21 @@ def _grid_nodes(lo: np.ndarray, dx: np.ndarray, first: np.ndarray, last: np.ndar
     return x, w
 
 
-def layer(domain, eps: float, depth: float, gauss: int | None = None) -> ParticleSet:
+def layer(domain, eps: float, depth: float, gauss: int | None = None,
+          lattice: str = "cartesian") -> ParticleSet:
     """A fixed layer of dummy particles outside the walls, ``depth`` deep: the cells of the
     particles' grid continued across every wall (a box: its cartesian grid of spacing
     L / round(L / eps), continued; any other domain: the cells of spacing eps that ``fill``
     uses) whose centre is outside the domain and closer than ``depth`` to it. Along a periodic
     axis the layer continues past the periodic faces (the layer's own periodic images). With
     ``gauss``, the Gauss nodes of those cells (``eps`` then the quadrature cell): the layer of
-    the continuous formulation."""
+    the continuous formulation. On the ``polar`` lattice, its rings continued across the walls."""
+    if lattice == "polar":
+        inner, outer, dr = _ring_spacing(domain, eps)
+        k = np.arange(int(np.ceil(depth / dr)))
+        radii = np.concatenate([outer + (k + 0.5) * dr, inner - (k + 0.5) * dr])
+        radii = radii[(radii > 0) & (np.abs(radii - np.clip(radii, inner, outer)) < depth)]
+        return _rings(domain.center, np.sort(radii), dr)
     if isinstance(domain, Box):
         counts, dx = _cells(domain, eps)
         lo, hi = np.asarray(domain.lo, float), np.asarray(domain.hi, float)

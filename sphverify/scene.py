@@ -13,7 +13,8 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
                       (the data the ghost rules use), vector_boundary = "no-slip" |
                       "free-slip" | "neumann" (or per wall), robin_coefficients = [a, b]
     [discretization]  kernels, h, and one path: h_over_eps | eps_exponent (+ eps_coefficient) |
-                      eps (a list, with a single h); lattice, jitter, seed; mps_re
+                      eps (a list, with a single h); lattice (cartesian | hexagonal | jittered |
+                      polar: rings on a disc or annulus), jitter, seed; mps_re
     [study]           operators ("gradient": every variant, "gradient/difference": one),
                       treatments, levels = ["discrete", "continuous"]?, quadrature?
 """
@@ -46,7 +47,7 @@ FIELD_KINDS = ("analytic", "poisson", "stokes", "heat")
 BOUNDARY_KINDS = boundary.conditions.SCALAR_KINDS
 VECTOR_KINDS = boundary.conditions.VECTOR_KINDS
 CONDITION_KEYS = {"boundary", "vector_boundary", "robin_coefficients"}
-LATTICES = ("cartesian", "hexagonal", "jittered")
+LATTICES = ("cartesian", "hexagonal", "jittered", "polar")
 
 
 class SceneError(ValueError):
@@ -547,7 +548,11 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     if seed < 0:
         _fail("discretization.seed", f"must be a non-negative integer, got {seed}")
     box = domain["kind"] in ("interval", "rectangle", "box")
-    if not box and lattice != "cartesian":
+    if lattice == "polar" and not (domain["kind"] == "annulus"
+                                   or (domain["kind"] == "disc" and dim == 2)):
+        _fail("discretization.lattice", f"the polar lattice fills a disc or an annulus (this is "
+                                        f"a {domain['kind']})")
+    if not box and lattice not in ("cartesian", "polar"):
         _fail("discretization.lattice", f"the {lattice} lattice needs an interval, rectangle or "
                                         f"box domain (this is a {domain['kind']})")
     if domain["kind"] == "mesh":

@@ -88,7 +88,7 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     needs = {k for t in scene.treatments for k in boundary.get_treatment(t).sources}
     fluid = operators.block(x, src.x, src.volume, kernel, h)
     s = Setup(domain, kernel, h, parts.eps, x, volume, src.x, src.volume, radius, fluid, band,
-              gauss=gauss, cell=cell, mirror_ghosts="mirror" in needs,
+              gauss=gauss, cell=cell, mirror_ghosts="mirror" in needs, lattice=scene.lattice,
               params={"spacing": parts.eps, "mps_re": scene.mps_re})
     s.image_part()
     if "layer" in needs:

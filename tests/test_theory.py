@@ -1035,3 +1035,128 @@ def test_8_4_mps_laplacian_on_jittered_particles_grows_like_one_over_l0():
     assert rms[0] > 1.0                                     # O(1/l0), not small
     assert rms[1] / rms[0] == pytest.approx(2.0, rel=0.02)
     assert rms[2] / rms[1] == pytest.approx(2.0, rel=0.01)
+
+
+# ================================================================================================
+# §4.14  Curved walls, polygon corners, MPS near a wall, a one-sided corrected Laplacian
+# ================================================================================================
+def test_4_14_reflection_through_a_circle_is_t_to_minus_t():
+    # y = 2 foot(x) - x through the closest point of the circle |x| = R: the angle is kept and
+    # r = R - t goes to R + t; the map's Jacobian determinant is ((R + t)/(R - t)) in 2-D
+    # (the volume factor of the ghosts), by finite differences of the map itself
+    R = 1.3
+    rng = np.random.default_rng(3)
+    theta, t = rng.uniform(0, 2 * PI, 20), rng.uniform(0.01, 0.3, 20)
+
+    def reflect(p):
+        r = np.linalg.norm(p, axis=-1, keepdims=True)
+        return 2 * R * p / r - p
+    x = np.stack([(R - t) * np.cos(theta), (R - t) * np.sin(theta)], 1)
+    y = reflect(x)
+    np.testing.assert_allclose(np.linalg.norm(y, axis=1), R + t, rtol=1e-14)
+    np.testing.assert_allclose(np.arctan2(y[:, 1], y[:, 0]) % (2 * PI), theta % (2 * PI),
+                               atol=1e-12)
+    e = 1e-6
+    J = np.stack([(reflect(x + e * np.eye(2)[a]) - reflect(x - e * np.eye(2)[a])) / (2 * e)
+                  for a in range(2)], axis=-1)
+    np.testing.assert_allclose(np.abs(np.linalg.det(J)), (R + t) / (R - t), rtol=1e-7)
+
+
+def _rings(inner: float, outer: float, dr: float):
+    """The polar lattice of docs/theory.md §4.14, rebuilt: rings at inner + (k + 1/2) dr,
+    round(2 pi r / dr) arcs each, alternate rings turned by half an arc, volume r dtheta dr."""
+    pts, vols = [], []
+    for k in range(round((outer - inner) / dr)):
+        r = inner + (k + 0.5) * dr
+        n = max(3, round(2 * PI * r / dr))
+        th = (np.arange(n) + 0.5 * (k % 2)) * 2 * PI / n
+        pts.append(r * np.stack([np.cos(th), np.sin(th)], 1))
+        vols.append(np.full(n, 2 * PI / n * r * dr))
+    return np.concatenate(pts), np.concatenate(vols)
+
+
+@pytest.mark.parametrize("name,second,zeroth", [("wendland-c4", 1.3e-5, 4.5e-6),
+                                                ("wendland-c6", 1.8e-6, 1.0e-6)])
+def test_4_14_polar_lattice_defects(name, second, zeroth):
+    # the table of §4.14: in the middle of the annulus 0.5 < r < 1.5 at h/eps = 4, the largest
+    # |sum V K z (x) z - I| and h |sum V grad W| over sampled particles, the same at two h
+    # (fixed-ratio floors), to 15 %
+    for h in (0.1, 0.05):
+        x, V = _rings(0.5, 1.5, (1.5 - 0.5) / round(1.0 / (h / 4)))
+        mid = np.flatnonzero(np.abs(np.linalg.norm(x, axis=1) - 1.0) < 0.05)[::25]
+        kq = _kfun(name, 2)
+        m2 = m0 = 0.0
+        for i in mid:
+            z = x - x[i]
+            r = np.linalg.norm(z, axis=1)
+            sel = (r > 0) & (r < _radius(name) * h)
+            wk = V[sel] * kq(r[sel] / h) / h**4             # V K_h(r), K_h = h^-(d+2) K(r/h)
+            m2 = max(m2, np.abs(np.einsum("j,ja,jb->ab", wk, z[sel], z[sel]) - np.eye(2)).max())
+            m0 = max(m0, h * np.abs(np.einsum("j,ja->a", wk, z[sel])).max())
+        assert m2 == pytest.approx(second, rel=0.15)
+        assert m0 == pytest.approx(zeroth, rel=0.15)
+
+
+def test_4_14_re_entrant_corner_jump_on_the_bisector():
+    # walls x = 0 (fluid x < 0) and y = 0 (fluid y > 0) meeting at a re-entrant corner; the
+    # missing quadrant x > 0, y < 0 is filled by each edge's extension on its own side of the
+    # bisector: their difference at (s, -s) is O(s^2) for the odd mirror, s^2 (u_yy - u_xx);
+    # O(s) for the constant ghost; O(s^3) for the Neumann-corrected mirror
+    X, Y, S = sympy.symbols("x y s")
+    u = sympy.exp(X + 2 * Y) + sympy.sin(3 * X - Y)
+    at = {X: S, Y: -S}
+
+    def mirror_x(e):      # across x = 0: the point (x, y) takes the value at (-x, y)
+        return e.subs(X, -X)
+
+    def mirror_y(e):
+        return e.subs(Y, -Y)
+    g1, g2 = u.subs(X, 0), u.subs(Y, 0)                   # wall values at the feet
+    odd = (2 * g1 - mirror_x(u)) - (2 * g2 - mirror_y(u))
+    series = sympy.series(odd.subs(at), S, 0, 3).removeO()
+    expected = S**2 * (sympy.diff(u, Y, 2) - sympy.diff(u, X, 2)).subs({X: 0, Y: 0})
+    assert sympy.simplify(series - expected) == 0
+    const = sympy.series((g1 - g2).subs(at), S, 0, 2).removeO()
+    assert const.coeff(S, 1) != 0
+    # Neumann-corrected: u(mirror) + 2 d du/dn (d the distance to the wall, n outward)
+    ux, uy = sympy.diff(u, X), sympy.diff(u, Y)
+    n1 = mirror_x(u) + 2 * X * ux.subs(X, 0)              # across x = 0, outward +x
+    n2 = mirror_y(u) + 2 * Y * uy.subs(Y, 0)              # across y = 0, outward -y
+    neu = sympy.series((n1 - n2).subs(at), S, 0, 4).removeO()
+    assert neu.coeff(S, 1) == 0 and sympy.simplify(neu.coeff(S, 2)) == 0
+    assert neu.coeff(S, 3) != 0
+
+
+def test_4_14_mps_min_term_vanishes_on_a_centrosymmetric_set():
+    # (d/n0) sum_j z w / r^2 over the ideal lattice (re = 2.1 l0): 0 by symmetry; over the half
+    # that a wall leaves at the first row (z_y >= 0, the row eps/2 from the wall) it is O(1/l0)
+    re, d = 2.1, 2
+    g = _lattice(d, 1.0, re)
+    r = np.linalg.norm(g, axis=1)
+    w = re / r - 1
+    n0 = w.sum()
+    full = d / n0 * np.einsum("j,ja->a", w / r**2, g)
+    assert np.abs(full).max() < 1e-14
+    half = g[:, 1] >= 0
+    cut = d / n0 * np.einsum("j,ja->a", (w / r**2)[half], g[half])
+    assert abs(cut[0]) < 1e-14 and cut[1] > 0.2            # per unit l0: O(1/l0)
+
+
+@pytest.mark.parametrize("name,s_star", [("wendland-c2", 0.335), ("wendland-c4", 0.286),
+                                         ("wendland-c6", 0.252), ("cubic", 0.321),
+                                         ("quintic", 0.394)])
+def test_4_14_fatehi_manzari_singular_distance(name, s_star):
+    # T(s) = int K z^2 - (int K z^3)(int K z)/(int K z^2) over z in (-s, R) (1-D, h = 1):
+    # T(R) = 1, T(0) < 0, and its root s* (to 1e-3)
+    from scipy.optimize import brentq
+
+    kq, R = _kfun(name, 1), _radius(name)
+
+    def T(s):
+        pts = [p for p in (-2.0, -1.0, 1.0, 2.0) if -s < p < R]
+        m = [quad(lambda z, n=n: float(kq(z)) * z**n, -s, R, points=pts or None,
+                  limit=200)[0] for n in (1, 2, 3)]
+        return m[1] - m[2] * m[0] / m[1]
+    assert T(R) == pytest.approx(1.0, abs=1e-8)
+    assert T(0.0) < 0
+    assert brentq(T, 0.05, R - 0.05) == pytest.approx(s_star, abs=1e-3)

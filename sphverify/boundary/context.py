@@ -94,6 +94,7 @@ class Context:
     gauss: int | None = None
     cell: float | None = None
     mirror_ghosts: bool = False
+    lattice: str = "cartesian"
     params: dict = field(default_factory=dict)      # what operator forms need (operators.assemble)
     parts: dict = field(default_factory=dict, repr=False)
 
@@ -137,7 +138,8 @@ class Context:
         """The dummy layer (one support radius deep) and its block."""
         def build():
             spacing = self.cell if self.gauss is not None else self.eps
-            ps = particles.layer(self.domain, spacing, self.radius, self.gauss)
+            ps = particles.layer(self.domain, spacing, self.radius, self.gauss,
+                                 "polar" if self.lattice == "polar" else "cartesian")
             foot, normal, depth, names = outside_frame(self.domain, ps.x)
             lay = Layer(ps.x, ps.volume, foot, normal, depth, names)
             return lay, self.block(lay.y, lay.volume)

@@ -214,13 +214,15 @@ def _mass_1d(kernel, s: np.ndarray, h: float) -> np.ndarray:
 
 
 def _inside(domain, pts: np.ndarray) -> np.ndarray:
-    """Inside the domain, a periodic axis counting as unbounded."""
+    """Inside the domain, a periodic axis counting as unbounded (the arcs' midpoints tested here
+    are never on a wall, so a polygon needs only the even-odd rule)."""
     if isinstance(domain, Box):
         walled = ~np.asarray(domain.periodic)
         lo, hi = np.asarray(domain.lo)[walled], np.asarray(domain.hi)[walled]
         q = pts[..., walled]
         return np.all((q >= lo) & (q <= hi), axis=-1)
-    return domain.contains(pts.reshape(-1, 2)).reshape(pts.shape[:-1])
+    test = domain.interior if isinstance(domain, Polygon) else domain.contains
+    return test(pts.reshape(-1, 2)).reshape(pts.shape[:-1])
 
 
 def _sigma(domain, walls: list, x: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -265,8 +267,20 @@ def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
         return gamma
     if x.shape[1] != 2:
         raise NotImplementedError("the exact Shepard factor is built in 1-D and 2-D")
-    walls = pieces(domain)
-    breaks = [np.broadcast_to(_knots(kernel, h), (len(xs), len(_knots(kernel, h))))]
+    order = np.lexsort((xs[:, 1] // reach, xs[:, 0] // reach))   # nearby targets together
+    out = np.empty(len(xs))
+    for chunk in np.array_split(order, max(1, len(xs) // 256)):
+        out[chunk] = _gamma_2d(domain, xs[chunk], kernel, h, reach)
+    gamma[near] = out
+    return gamma
+
+
+def _gamma_2d(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.ndarray:
+    """gamma at nearby targets ``xs``: only the walls and corners within reach of one of them
+    enter sigma and the breaks of the r-integral."""
+    walls = [w for w in pieces(domain) if _reach(w, xs) < reach]
+    knots = _knots(kernel, h)
+    breaks = [np.broadcast_to(knots, (len(xs), len(knots)))]
     for w in walls:
         if isinstance(w, _Segment):
             breaks.append(np.abs((w.p - xs) @ w.n)[:, None])
@@ -275,7 +289,8 @@ def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
             breaks += [np.abs(rho - w.radius)[:, None], (rho + w.radius)[:, None]]
     vertices = _vertices(domain)
     if len(vertices):
-        breaks.append(np.linalg.norm(xs[:, None, :] - vertices[None], axis=2))
+        dist = np.linalg.norm(xs[:, None, :] - vertices[None], axis=2)
+        breaks.append(dist[:, dist.min(axis=0) < reach])
     g, gw = _G16
     t = 0.5 * (g + 1.0)
     edges = np.sort(np.clip(np.concatenate([np.zeros((len(xs), 1)), *breaks,
@@ -286,5 +301,12 @@ def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
     dr = (b - a) * 0.5 * np.pi * np.sin(np.pi * t) * 0.5 * gw
     r, dr = r.reshape(len(xs), -1), dr.reshape(len(xs), -1)
     sigma = _sigma(domain, walls, xs, np.maximum(r, 1e-300))
-    gamma[near] = np.sum(kernel.value(r, h, 2) * 2 * np.pi * r * sigma * dr, axis=1)
-    return gamma
+    return np.sum(kernel.value(r, h, 2) * 2 * np.pi * r * sigma * dr, axis=1)
+
+
+def _reach(w, xs: np.ndarray) -> float:
+    """The smallest distance from the targets to a wall piece (a lower bound for a segment)."""
+    if isinstance(w, _Segment):
+        s = np.clip((xs - w.p) @ w.t, w.t0, w.t1)
+        return float(np.min(np.linalg.norm(xs - (w.p + s[:, None] * w.t), axis=1)))
+    return float(np.min(np.abs(np.linalg.norm(xs - np.asarray(w.center), axis=1) - w.radius)))
