@@ -1,7 +1,7 @@
 """Plugins: modules that register kernels, operators or treatments when they are imported
 (``sv.register_kernel``, ``sv.register_operator``, ``sv.register_treatment`` at module level).
 
-Two ways to name one, and every process that validates a scene or runs a task loads both:
+Three ways to name one, and every process that validates a scene or runs a task loads them:
 
 * an entry point of the group ``sphverify.plugins`` in an installed package's metadata, e.g. in
   its pyproject.toml ``[project.entry-points."sphverify.plugins"] walls = "my_walls"``: loaded
@@ -9,7 +9,11 @@ Two ways to name one, and every process that validates a scene or runs a task lo
 * a module name given to the run (``--plugin MODULE`` on the command line, ``plugins=`` of
   :func:`load`): each task carries the names it was given (``task["plugins"]``) and the worker
   imports them before it runs the task, so a process pool, a Dask cluster or any executor
-  knows the same names as the process that made the tasks.
+  knows the same names as the process that made the tasks;
+* a registration made from an importable module outside the package names that module the same
+  way (:func:`note`), so a script that imports its own module needs nothing more. One made in
+  ``__main__`` (a script run directly, a notebook) cannot be imported by name: move it into a
+  module.
 
 The task cache keys every result by the sha256 of each loaded plugin's source (:func:`hashes`),
 so editing a plugin reruns what it may change.
@@ -19,10 +23,11 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
-__all__ = ["GROUP", "PluginError", "load", "load_entry_points", "given", "hashes"]
+__all__ = ["GROUP", "PluginError", "load", "load_entry_points", "note", "given", "hashes"]
 
 GROUP = "sphverify.plugins"
 
@@ -65,6 +70,21 @@ def load(names) -> None:
         _import(name, f"'{name}'")
         if name not in _given:
             _given.append(name)
+
+
+def note(module: str | None) -> None:
+    """Name the module a registration (``register_treatment``, ``register_operator``,
+    ``register_kernel``) was made from as a plugin of this process, as :func:`load` would: a
+    script that imports its own module and runs with ``executor="processes"`` needs nothing
+    more. The package's own modules and ``__main__`` (not importable by name: move the
+    registration into a module) are left out."""
+    if not module or module == "__main__" or module.split(".")[0] == "sphverify":
+        return
+    if module not in _given:
+        _given.append(module)
+    loaded = sys.modules.get(module)
+    if module not in _hashes and loaded is not None:
+        _hashes[module] = _source_hash(loaded)
 
 
 def load_entry_points() -> None:

@@ -241,7 +241,7 @@ def test_disc_interior_tolerances_follow_the_region_growth():
 
 
 def test_lshape_corner_exponent():
-    """theory §4.14: alpha = pi/omega for the re-entrant angle omega = 3 pi/2 of the L-shape,
+    """theory §4.15: alpha = pi/omega for the re-entrant angle omega = 3 pi/2 of the L-shape,
     hence the band orders 1 + alpha - 1 and -1 + alpha - 1 of its entries."""
     alpha = np.pi / (1.5 * np.pi)
     orders = {(e["operator"], e["verdict"]): e.get("order") for e in ENTRIES

@@ -22,14 +22,19 @@ PLUGIN = '''"""A test plugin: mirror ghosts that carry u = 0 (a deliberately poo
 import numpy as np
 
 import sphverify as sv
+from sphverify.boundary.mirror import extension
 
 
-def _zero(face, pre, a, b, g, dn):
-    return np.zeros_like(a), np.zeros_like(b)
+def _zero(wall, pre, g, dn, kind, conditions):
+    return np.zeros(len(pre)), np.zeros_like(g)
+
+
+def _values(ctx, part, field, conditions):
+    return extension(_zero, ctx.images, len(ctx.y), ctx.domain, field, conditions)
 
 
 sv.register_treatment(sv.Treatment("ghost-zero", "ghosts carry u = 0 (test plugin)",
-                                   ghosts=True, rule=_zero))
+                                   sources=("mirror",), values=_values))
 '''
 
 SCENE = """
@@ -130,3 +135,21 @@ def test_a_plugin_that_raises_on_import_is_one_line(plugin_dir, capsys):
     (plugin_dir / "svtest_broken.py").write_text("raise RuntimeError('half-written plugin')\n")
     with pytest.raises(plugins.PluginError, match="RuntimeError: half-written plugin"):
         plugins.load(["svtest_broken"])
+
+
+def test_a_registration_in_an_imported_module_reaches_the_workers(plugin_dir, tmp_path):
+    """No --plugin, no entry point: the module that registers is imported by the user's own
+    code (plugins.note names it), and a process pool still knows its treatment."""
+    __import__("svtest_ghost_zero")
+    assert plugins.given() == ["svtest_ghost_zero"]
+    assert "svtest_ghost_zero" in plugins.hashes()
+    scene = sv.load_scene(tmp_path / "scene.toml")
+    spawned = sv.run(scene, executor="processes").results
+    assert (spawned.treatment == "ghost-zero").any()
+
+
+def test_a_registration_in_main_or_in_the_package_names_no_plugin(monkeypatch):
+    monkeypatch.setattr(plugins, "_given", [])
+    for module in ("__main__", "sphverify.boundary.takeda", None):
+        plugins.note(module)
+    assert plugins.given() == []

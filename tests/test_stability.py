@@ -14,8 +14,8 @@ import scipy.sparse as sp
 
 import sphverify as sv
 from sphverify import boundary, heat, stability, study
-from sphverify.references import fem
 from sphverify.analysis import fit_power_law
+from sphverify.references import fem
 from sphverify.scene import SceneError
 
 EXACT = "exp(-t)*cos(2*x + 0.3) + 0.5*x*x + t"     # u, u_x, u_xx nonzero at both walls
