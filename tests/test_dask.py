@@ -14,8 +14,9 @@ import pandas as pd
 import pytest
 
 import sphverify as sv
-from sphverify import executors
+from sphverify import boundary, executors, plugins
 from sphverify.cli import main
+from sphverify.study import TIMINGS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -45,7 +46,7 @@ def _scene(make_scene_dict) -> sv.Scene:
 
 
 def _strip(df: pd.DataFrame) -> pd.DataFrame:
-    return df.drop(columns="time_s").reset_index(drop=True)
+    return df.drop(columns=list(TIMINGS)).reset_index(drop=True)
 
 
 @needs_dask
@@ -62,8 +63,14 @@ def test_a_local_cluster_of_two_workers_gives_the_serial_rows(cluster, make_scen
 
 
 @needs_dask
-def test_the_command_line_runs_on_a_scheduler_with_a_plugin(cluster, tmp_path):
+def test_the_command_line_runs_on_a_scheduler_with_a_plugin(cluster, tmp_path, monkeypatch):
     from test_plugins import PLUGIN, SCENE
+
+    # the cluster's workers may be threads of this process: what they load and register (the
+    # plugin names it, plugins.note) must not reach the tasks of later tests
+    monkeypatch.setattr(plugins, "_given", [])
+    monkeypatch.setattr(plugins, "_hashes", {})
+    monkeypatch.setattr(boundary, "TREATMENTS", dict(boundary.TREATMENTS))
 
     (tmp_path / "svtest_dask_zero.py").write_text(PLUGIN)
     (tmp_path / "scene.toml").write_text(SCENE)

@@ -76,7 +76,7 @@ def test_a_library_scene_runs_by_name_from_another_folder(tmp_path, monkeypatch,
                  "--no-figures"]) == 0
     assert (tmp_path / "o" / "orders.csv").exists()
     assert main(["run", "no-such-scene"]) == 2
-    assert "one of: channel-2d" in capsys.readouterr().err
+    assert "one of: catalogue-1d," in capsys.readouterr().err
 
 
 def _venv(where: Path) -> Path:

@@ -15,6 +15,7 @@ import pytest
 
 import sphverify as sv
 from sphverify import boundary, plugins
+from sphverify.study import TIMINGS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -87,7 +88,8 @@ def test_a_plugin_treatment_runs_in_spawned_workers_as_in_this_process(plugin_di
     serial = sv.run(scene).results
     spawned = sv.run(scene, executor="processes").results
     assert set(serial.treatment) == {"ghost-zero", "ghost-antisymmetric"}
-    pd.testing.assert_frame_equal(serial.drop(columns="time_s"), spawned.drop(columns="time_s"))
+    timings = list(TIMINGS)
+    pd.testing.assert_frame_equal(serial.drop(columns=timings), spawned.drop(columns=timings))
     main = serial[(serial.role == "main") & (serial.operator == "interpolation")]
     zero, anti = (main[main.treatment == t] for t in ("ghost-zero", "ghost-antisymmetric"))
     assert (zero.err_linf_band.to_numpy() > 10 * anti.err_linf_band.to_numpy()).all()

@@ -38,11 +38,14 @@ def over_reflecting():
     docs/theory.md §10.1: a positive eigenvalue)."""
     name = "test-over-reflecting"
 
-    def rule(face, pre, a, b, g, dn):
-        return 3.0 * a - 2.0 * g, 3.0 * b
+    def rule(wall, pre, g, dn, kind, conditions):
+        return np.full(len(pre), 3.0), -2.0 * g
 
-    t = sv.register_treatment(boundary.Treatment(name, "u_g = 3 u_i - 2 g", ghosts=True,
-                                                 rule=rule))
+    def values(ctx, part, field, conditions):
+        return boundary.extension(rule, ctx.images, len(ctx.y), ctx.domain, field, conditions)
+
+    t = sv.register_treatment(boundary.Treatment(name, "u_g = 3 u_i - 2 g", sources=("mirror",),
+                                                 values=values))
     yield t.name
     boundary.TREATMENTS.pop(name, None)
 

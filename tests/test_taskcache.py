@@ -112,8 +112,8 @@ def test_a_rerun_reuses_every_task_and_an_edit_reruns_only_what_it_touches(base,
     grown = sv.run(sv.scene_from_dict(finer), cache=tmp_path)
     assert (grown.n_tasks, grown.reused) == (8, 6)
     fresh = sv.run(sv.scene_from_dict(finer))
-    pd.testing.assert_frame_equal(grown.results.drop(columns="time_s"),
-                                  fresh.results.drop(columns="time_s"))
+    pd.testing.assert_frame_equal(grown.results.drop(columns=list(study.TIMINGS)),
+                                  fresh.results.drop(columns=list(study.TIMINGS)))
 
 
 RESUME = """
@@ -169,7 +169,8 @@ def test_a_sweep_killed_half_way_resumes_without_losing_or_repeating_a_row(tmp_p
     a, b = (pd.read_csv(tmp_path / d / "results.csv") for d in ("resumed", "whole"))
     case = ["kernel", "operator", "variant", "treatment", "level", "h", "eps", "role"]
     assert not a.duplicated(case).any() and len(a) == len(b)
-    pd.testing.assert_frame_equal(a.drop(columns="time_s"), b.drop(columns="time_s"))
+    timings = list(study.TIMINGS)
+    pd.testing.assert_frame_equal(a.drop(columns=timings), b.drop(columns=timings))
     pd.testing.assert_frame_equal(*(pd.read_csv(tmp_path / d / "orders.csv")
                                     for d in ("resumed", "whole")))
 
