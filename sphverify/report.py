@@ -172,7 +172,8 @@ def _stability(spectra: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
              "spectral radius) at some level or a time-stepping run amplifies a perturbation "
              "more than tenfold; else the heat equation's error at T against the FEM reference "
              "under refinement (Crank-Nicolson): `convergent` at `order_T`, `inconsistent` "
-             "(stable, but the solution does not converge), or `stable` without a heat run. "
+             "(stable, but the solution does not converge), or `stable` without a heat run "
+             "(`undecided` when an eigensolver did not converge at some level: no claim). "
              "max Re(λ), dt_max/h² (forward Euler's limit) and the null space at the finest "
              "level (docs/theory.md §10).", "",
              _table(summary[[c for c in cols if c in summary]], index=False, floatfmt=".3g"),

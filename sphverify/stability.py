@@ -133,16 +133,16 @@ def _dense(M: sp.csr_matrix, symmetric: bool) -> dict:
         if frob2 > 0 else 0.0
     abscissa = float(la.eigvalsh(0.5 * (A + A.T))[-1])
     return {"spectral_radius": rho, **_quantities(np.asarray(lam, complex), rho),
-            "abscissa": abscissa, "departure": 0.0 if symmetric else departure,
+            "abscissa": abscissa, "departure": 0.0 if symmetric else departure, "converged": True,
             "method": "dense (all eigenvalues)" + (", symmetric" if symmetric else "")}
 
 
-def _arpack(fn, *args, **kwargs) -> np.ndarray:
-    """ARPACK's eigenvalues; on no convergence, the ones that did converge."""
+def _arpack(fn, *args, **kwargs) -> tuple[np.ndarray, bool]:
+    """ARPACK's eigenvalues and whether all converged; on no convergence, the ones that did."""
     try:
-        return np.atleast_1d(fn(*args, return_eigenvectors=False, **kwargs))
+        return np.atleast_1d(fn(*args, return_eigenvectors=False, **kwargs)), True
     except spla.ArpackNoConvergence as e:
-        return np.atleast_1d(e.eigenvalues)
+        return np.atleast_1d(e.eigenvalues), False
 
 
 def _sparse(M: sp.csr_matrix, symmetric: bool) -> dict:
@@ -150,23 +150,35 @@ def _sparse(M: sp.csr_matrix, symmetric: bool) -> dict:
     k = min(NEAR, n - 2)
     eig = spla.eigsh if symmetric else spla.eigs
     limit = {"maxiter": 50 * n}
-    big = _arpack(eig, M, k=4, which="LM", tol=1e-8, **limit)
+    big, ok_big = _arpack(eig, M, k=4, which="LM", tol=1e-8, **limit)
     rho = float(np.abs(big).max())
     sigma = NULL_TOL * rho     # not 0: a null space makes M itself singular
-    near = _arpack(eig, M, k=k, sigma=sigma, which="LM", tol=1e-10, **limit).astype(complex)
+    near, ok_near = _arpack(eig, M, k=k, sigma=sigma, which="LM", tol=1e-10, **limit)
+    near = near.astype(complex)
     sym = (0.5 * (M + M.T)).tocsr()
-    abscissa = float(_arpack(spla.eigsh, sym, k=1, which="LA", tol=1e-8, **limit).max())
+    # the top of a diffusion operator's spectrum clusters near 0: with ARPACK's default 20
+    # Lanczos vectors the largest algebraic one took minutes (6400 unknowns, 200 neighbours
+    # each), with 80 a second
+    wide = min(n - 1, 80)
+    top, ok_top = _arpack(spla.eigsh, sym, k=1, which="LA", tol=1e-8, ncv=wide, **limit)
+    abscissa = float(top.max())
     # the abscissa bounds max_real from above: at or below RIGHT_TOL rho nothing grows. Else
-    # ask for the rightmost, which ARPACK finds slowly when they cluster near 0 (bounded)
-    right = near
+    # ask for the rightmost, which ARPACK finds slowly when they cluster near 0: a bounded
+    # number of restarts, and the row says when they did not converge
+    right, ok_right = near, True
     if not symmetric and abscissa > RIGHT_TOL * rho:
-        right = _arpack(spla.eigs, M, k=4, which="LR", tol=1e-8, maxiter=10 * n)
+        right, ok_right = _arpack(spla.eigs, M, k=4, which="LR", tol=1e-8, ncv=wide,
+                                  maxiter=500)
+        right = right if right.size else near
     lam = np.concatenate([big, near, right]).astype(complex)
+    failed = [name for name, ok in (("largest", ok_big), ("nearest 0", ok_near),
+                                    ("abscissa", ok_top), ("rightmost", ok_right)) if not ok]
     return {"spectral_radius": rho, **_quantities(lam, rho, near, right), "abscissa": abscissa,
-            "departure": 0.0 if symmetric else math.nan,
+            "departure": 0.0 if symmetric else math.nan, "converged": not failed,
             "method": f"arpack ({'symmetric, ' if symmetric else ''}4 largest |lambda|, "
                       f"{k} nearest 0, 4 rightmost unless the abscissa is <= 0; n_right and "
-                      "n_null among these)"}
+                      "n_null among these" + (f"; not converged: {', '.join(failed)}"
+                                              if failed else "") + ")"}
 
 
 def spectrum(M: sp.spmatrix, dense_max: int = DENSE_MAX) -> dict:
@@ -229,7 +241,7 @@ def run_task(task: dict) -> tuple[list[dict], list[dict]]:
     scene = scene_from_dict(task["scene"])
     level = scene.levels[task["resolution"]]
     setup = study.prepare(scene, task["kernel"], level.h, level.eps)
-    neumann = scene.field["boundary"] == "neumann"
+    neumann = boundary.Conditions.of(scene.field)     # each wall's kind of data
     problem = space = reference = None
     if scene.heat is not None:
         problem = ReferenceProblem.from_dict(scene.heat)
@@ -282,7 +294,8 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
     reference's error): ``convergent`` (a consistent order), ``inconsistent`` (a floor, or an
     error that grows: stable, but the solution does not converge), or the verdict of the
     sequence that prevents either (``not-asymptotic``, ``reference-limited``); ``stable``
-    without heat runs; ``failed`` when a level has no spectrum.
+    without heat runs (``undecided`` when an eigensolver did not converge at some level);
+    ``failed`` when a level has no spectrum.
     """
     out = []
     if stab.empty:
@@ -308,6 +321,8 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
             verdict = "failed"
         elif (g.n_right > 0).any() or h.unstable.astype(bool).any():
             verdict = "unstable"
+        elif not len(cn) and "converged" in g and not g.converged.astype(bool).all():
+            verdict = "undecided"      # an eigensolver did not converge: no claim either way
         elif not len(cn):
             verdict = "stable"
         else:

@@ -241,3 +241,16 @@ def test_the_explicit_limit_is_one_over_kappa0(make_scene_dict):
     setup = study.prepare(scene, "wendland-c4", 0.05, 0.05 / 8)
     row = stability.spectrum_row(setup, 0.05, "none", "laplacian/morris", False)
     assert row["dt_max_h2"] == pytest.approx(2.0 / 7.0, rel=1e-3)
+
+
+def test_a_spectrum_that_did_not_converge_is_no_claim_of_stability():
+    """No heat runs and an eigensolver that stopped short at one level: ``undecided``, not
+    ``stable``; the same rows converged are ``stable``."""
+    case = {"scene": "s", "kernel": "wendland-c4", "operator": "laplacian", "variant": "morris",
+            "treatment": "shepard", "level": "discrete", "path": "fixed-ratio", "status": "ok",
+            "n_right": 0, "max_real": -1e-3, "dt_max_h2": 0.1, "n_null": 0}
+    rows = pd.DataFrame([case | {"h": 0.1, "converged": True},
+                         case | {"h": 0.05, "converged": False}])
+    assert stability.verdicts(rows, pd.DataFrame()).verdict.tolist() == ["undecided"]
+    rows["converged"] = True
+    assert stability.verdicts(rows, pd.DataFrame()).verdict.tolist() == ["stable"]
