@@ -21,7 +21,8 @@ GROUP_KEYS = ("scene", "kernel", "operator", "variant", "treatment", "level", "p
 REGIONS = ("band", "interior", "all")
 NORMS = ("linf", "l2")
 COLUMNS = (*GROUP_KEYS, "region", "norm", "order", "order_stderr", "verdict", "predicted",
-           "pairwise", "floor", "evidence", "finest_err", "finest_rel", "finest_ref", "n_levels")
+           "predicted_ext", "ext_m", "ext_m_t", "ext_note", "pairwise", "floor", "evidence",
+           "finest_err", "finest_rel", "finest_ref", "n_levels")
 VERDICTS = ("exact", "consistent", "saturated", "inconsistent", "divergent", "flat",
             "not-asymptotic", "reference-limited", "no-data")
 
@@ -361,7 +362,11 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
     the same case, when the study has it, is the companion of a discrete case. A region whose
     errors are nan in every ok row is omitted; a group with no ok row at all yields ``no-data``
     rows for every region (a failed case never disappears). ``predicted`` is left nan for a
-    later stage; ``pairwise`` is a string of 2-decimal orders. Rows are sorted by the group
+    later stage; ``predicted_ext``, ``ext_m``, ``ext_m_t`` and ``ext_note`` are the band order
+    predicted from the treatment's own extension (``boundary.smoothness.predict``, from the
+    ``ext_dev`` columns; nan outside the band, and for treatments without sources beyond the
+    walls, with the reason in ``ext_note``); they take no part in a verdict. ``pairwise`` is a
+    string of 2-decimal orders. Rows are sorted by the group
     keys, then region (band, interior, all), then norm (linf, l2); columns are :data:`COLUMNS`.
     """
     rules = rules or VerdictRules()
@@ -384,6 +389,7 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
             other[GROUP_KEYS.index("level")] = "continuous"
             twin = by_key.get(tuple(other))
             twin = None if twin is None else twin[twin["status"] == "ok"]
+        ext_m, ext_m_t, ext = _extension_prediction(key, ok)
         for region in REGIONS:
             cols = [f"err_{norm}_{region}" for norm in NORMS]
             if len(ok) and ok[cols].isna().all(axis=None):
@@ -402,13 +408,33 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
                 i = last[-1] if last.size else None
                 rel = ok[f"rel_{norm}_{region}"].to_numpy(float)
                 ref = ok.get(f"ref_err_{region}", ok.get("ref_err"))
+                p_ext, note = ext.get(norm, (np.nan, "")) if region == "band" else (np.nan, "")
                 rows.append((*key, region, norm, fit.order, fit.order_stderr, fit.verdict,
-                             np.nan, " ".join(f"{x:.2f}" for x in fit.pairwise), fit.floor,
-                             fit.evidence,
+                             np.nan, p_ext, ext_m, ext_m_t, note,
+                             " ".join(f"{x:.2f}" for x in fit.pairwise), fit.floor, fit.evidence,
                              np.nan if i is None else err[i], np.nan if i is None else rel[i],
                              np.nan if i is None or ref is None else float(ref.iloc[i]),
                              fit.n_levels))
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def _extension_prediction(key: tuple, ok: pd.DataFrame) -> tuple[float, float, dict]:
+    """(m*, m*(v_t), {norm: (predicted band order, note)}) of one case from the extension's
+    deviations of its levels (``boundary.smoothness``); nan without them (results from before
+    the columns, an unknown treatment or operator)."""
+    if "ext_dev" not in ok or not len(ok):
+        return np.nan, np.nan, {}
+    from . import boundary, operators
+    from .boundary import smoothness
+
+    name = dict(zip(GROUP_KEYS, key))
+    try:
+        treatment = boundary.get_treatment(name["treatment"])
+        form = operators.get_operator(name["operator"], name["variant"])
+    except KeyError:
+        return np.nan, np.nan, {}
+    return smoothness.predict(treatment, form, ok["h"], ok["ext_dev"], ok["ext_dev_t"],
+                              ok["ext_scale"])
 
 
 def _companion(ok: pd.DataFrame, col: str, extra: pd.DataFrame | None,

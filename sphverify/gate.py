@@ -43,8 +43,8 @@ __all__ = ["Expectation", "GateError", "load_expected", "read_orders", "check", 
 
 MAX_EXPECTED_BYTES = 10_000_000
 MAX_ORDERS_BYTES = 500_000_000
-NUMERIC = ("order", "order_stderr", "predicted", "floor", "finest_err", "finest_rel",
-           "finest_ref", "n_levels")
+NUMERIC = ("order", "order_stderr", "predicted", "predicted_ext", "ext_m", "ext_m_t", "floor",
+           "finest_err", "finest_rel", "finest_ref", "n_levels")
 
 KEYS = ("scene", "kernel", "operator", "variant", "treatment", "level", "path", "region", "norm")
 CASE_KEYS = ("scene", "kernel", "operator", "variant", "treatment", "level", "region", "norm")

@@ -18,24 +18,83 @@ import pandas as pd
 from . import costs, twoscale
 from .paths import one_line, replace_files, slug, temp_dir
 
-__all__ = ["write_report", "headline", "markdown"]
+__all__ = ["write_report", "headline", "markdown", "disagreements"]
 
 CASE = ["scene", "kernel", "operator", "variant", "treatment", "level", "path"]
+DISAGREE = 0.5     # observed and predicted orders further apart than this disagree
+
+
+def _predictions(row) -> str:
+    """' (pred +1 · ext +1)': the order from expected.toml and the one from the extension."""
+    tags = [f"{name} {value:+.0f}" if float(value).is_integer() else f"{name} {value:+.1f}"
+            for name, value in (("pred", row.predicted),
+                                ("ext", getattr(row, "predicted_ext", math.nan)))
+            if not pd.isna(value)]
+    return f" ({' · '.join(tags)})" if tags else ""
 
 
 def _fmt_order(row, short: bool = False) -> str:
-    """'+1.01 consistent (pred +1)', 'inconsistent at 1.4e+00', 'ref-limited (3e-07 vs ref
-    5e-08)'; with ``short``, a consistent order alone."""
+    """'+1.01 consistent (pred +1 · ext +1)', 'inconsistent at 1.4e+00 (ext +0)', 'ref-limited
+    (3e-07 vs ref 5e-08)'; with ``short``, a consistent order alone. ``pred``: the order from
+    expected.toml, ``ext``: the one from the treatment's own extension."""
     if row.verdict in ("exact", "no-data"):
         return row.verdict
     if row.verdict == "reference-limited":
         return f"ref-limited ({row.finest_err:.1e} vs ref {row.finest_ref:.1e})"
     if math.isnan(row.order):
-        return f"{row.verdict} at {row.floor:.1e}" if not math.isnan(row.floor) else row.verdict
+        text = f"{row.verdict} at {row.floor:.1e}" if not math.isnan(row.floor) else row.verdict
+        return text if short else text + _predictions(row)
     if short and row.verdict == "consistent":
         return f"{row.order:+.2f}"
-    pred = "" if pd.isna(row.predicted) else f" (pred {row.predicted:+.0f})"
-    return f"{row.order:+.2f} {row.verdict}{pred}"
+    return f"{row.order:+.2f} {row.verdict}{_predictions(row)}"
+
+
+def _observed(row) -> float:
+    """The observed order of a row: its fitted order, 0 for an inconsistent case (an O(1)
+    error, as gate.predicted counts it), else nan."""
+    if np.isfinite(row.order):
+        return float(row.order)
+    return 0.0 if row.verdict == "inconsistent" else math.nan
+
+
+def disagreements(orders: pd.DataFrame, tol: float = DISAGREE) -> pd.DataFrame:
+    """The band L-infinity rows with an order predicted from the extension where the observed
+    order, the expected one (expected.toml) and that prediction are not all within ``tol`` of
+    each other (those of them that are there); columns CASE, verdict, observed, predicted,
+    predicted_ext, ext_note."""
+    cols = CASE + ["verdict", "observed", "predicted", "predicted_ext", "ext_note"]
+    if "predicted_ext" not in orders:
+        return pd.DataFrame(columns=cols)
+    rows = orders[(orders.region == "band") & (orders.norm == "linf")
+                  & orders.predicted_ext.notna()].copy()
+    rows["observed"] = [_observed(r) for r in rows.itertuples()]
+    values = rows[["observed", "predicted", "predicted_ext"]].astype(float)
+    spread = values.max(axis=1) - values.min(axis=1)
+    return rows[spread > tol][cols].reset_index(drop=True)
+
+
+def _extension_section(orders: pd.DataFrame) -> list[str]:
+    """The effective jump order m* of every treatment's extension and the rows where observed,
+    expected and extension-predicted orders disagree (sphverify/boundary/smoothness.py)."""
+    if "ext_m" not in orders:
+        return []
+    band = orders[(orders.region == "band") & (orders.norm == "linf") & orders.ext_m.notna()]
+    if band.empty:
+        return []
+    keys = ["scene", "kernel", "path", "level", "treatment"]
+    jumps = band.drop_duplicates(keys + ["ext_m", "ext_m_t"])[keys + ["ext_m", "ext_m_t"]]
+    lines = ["## Orders predicted from the extension", "",
+             "m*: the slope of ln max |u_g - u(y_g)| against ln h over the finest levels, the "
+             "treatment's source values u_g beyond the walls against the field's own "
+             "continuation (`ext_m_t`: the tangential components of a vector field; inf: exact "
+             "to round-off); the band order predicted from it is min(m* - k, 2) with the "
+             "adjustments of docs/theory.md §4.3 (`ext` in the cells above; §4.16).", "",
+             _table(jumps.sort_values(keys), index=False, floatfmt=".2f"), ""]
+    odd = disagreements(orders)
+    lines += [f"### Rows where observed, expected and extension-predicted orders disagree "
+              f"(by more than {DISAGREE:g})", ""]
+    lines += ([_table(odd, index=False, floatfmt=".2f"), ""] if len(odd) else ["None.", ""])
+    return lines
 
 
 def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str, str], pd.DataFrame]:
@@ -206,7 +265,8 @@ def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
     lines = ["# sphverify report", "",
              "Cells: boundary-band L∞ order and verdict · interior (`int`) L∞ order (its verdict "
              "when not consistent); "
-             "`pred` is the expected order from `reference/expected.toml` where one is given. "
+             "`pred` is the expected order from `reference/expected.toml` where one is given, "
+             "`ext` the one computed from the treatment's own extension (below). "
              "Orders are least-squares slopes of ln(error) against ln(h) (ln(eps) on a fixed-h "
              "path) over the finest three levels; verdict rules: `docs/verdicts.md`.", ""]
     for (scene, kernel, path, level), table in headline(orders).items():
@@ -226,6 +286,7 @@ def markdown(results: pd.DataFrame, orders: pd.DataFrame, figures: list[str],
         lines += ["## Cases whose order is not to be trusted", "",
                   _table(worst[CASE + ["region", "norm", "verdict", "pairwise", "evidence"]],
                          index=False), ""]
+    lines += _extension_section(orders)
     lines += _costs(results, orders)
     lines += _two_scale(maps or [])
     lines += _stability(spectra, runs)

@@ -37,6 +37,7 @@ from . import (
     taskcache,
     twoscale,
 )
+from .boundary import smoothness
 from .boundary.values import as_maps, settle
 from .defect import taylor_defect
 from .fields import AnalyticField, NonFiniteError, require_finite
@@ -273,6 +274,7 @@ def run_task(task: dict) -> list[dict]:
     rows, shared = [], [({}, {}) for _ in setups]
     names = task.get("treatments") or scene.treatments
     maps = {t: [{} for _ in setups] for t in names}
+    extensions = {}                  # (treatment, acts_on) -> the extension's deviation columns
     arrays = {t: {"band": s.band.astype(float)} for t in names}
     for opname, variant in ops:      # operators outer: one form's assembled tables at a time
         form = operators.get_operator(opname, variant)
@@ -281,10 +283,15 @@ def run_task(task: dict) -> list[dict]:
                    "operator": opname, "variant": variant, "treatment": tname,
                    "level": task["level"], "path": scene.path, "h": level.h, "eps": s.eps,
                    "n_particles": n, "n_band": int(s.band.sum())}
+            treatment = boundary.get_treatment(tname)
             try:
-                row.update(_measure(form, boundary.get_treatment(tname), setups,
-                                    flds[form.acts_on], conditions, regions, shared,
-                                    maps[tname], arrays[tname]))
+                row.update(_measure(form, treatment, setups, flds[form.acts_on], conditions,
+                                    regions, shared, maps[tname], arrays[tname]))
+                if (tname, form.acts_on) not in extensions:
+                    extensions[(tname, form.acts_on)] = _extension(
+                        treatment, s, flds[form.acts_on], conditions,
+                        maps[tname][0].get(form.acts_on))
+                row.update(extensions[(tname, form.acts_on)])
             except (np.linalg.LinAlgError, NonFiniteError) as e:   # singular moments, NaN
                 row.update({c: float("nan") for c in _MEASURED} | {"status": f"failed: {e}"})
             row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
@@ -301,7 +308,24 @@ TIMINGS = ("setup_s", "assembly_s", "eval_s", "time_s")   # wall times: not repr
 _MEASURED = [f"{q}_{norm}_{region}" for q in ("err", "rel", "roundoff")
              for norm in ("linf", "l2") for region in ("band", "interior", "all")] + [
     "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "defect_linf_interior",
-    "defect_l2_interior", "n_outside", *TIMINGS]
+    "defect_l2_interior", "n_outside", "ext_dev", "ext_dev_t", "ext_scale", *TIMINGS]
+
+
+def _extension(treatment: boundary.Treatment, s: Setup, field, conditions: boundary.Conditions,
+               maps) -> dict:
+    """The columns ext_dev, ext_dev_t (max |u_g - u(y_g)| over the pairs of a band target and
+    a source beyond the walls: the scalar or normal component, the tangential ones) and
+    ext_scale (max |u|) of ``treatment`` at this level (``boundary.smoothness.deviation``).
+    ``maps``: the treatment's value maps for ``field``. The continuation u(y_g) needs a field
+    that evaluates anywhere: an analytic field, or a FEM reference's ``exact`` solution (with
+    value maps of its own); else nan."""
+    smooth = field if isinstance(field, AnalyticField) else getattr(field, "exact", None)
+    if not treatment.ghosts or not isinstance(smooth, AnalyticField):
+        return {"ext_dev": float("nan"), "ext_dev_t": float("nan"), "ext_scale": float("nan")}
+    if smooth is not field or maps is None:
+        maps = value_maps(treatment, s, smooth, conditions)
+    dev, dev_t, scale = smoothness.deviation(s, treatment, as_maps(maps), smooth)
+    return {"ext_dev": dev, "ext_dev_t": dev_t, "ext_scale": scale}
 
 
 def _values(form, treatment, s: Setup, field, conditions: boundary.Conditions,

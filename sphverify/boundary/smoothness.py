@@ -1,0 +1,182 @@
+"""How smooth a treatment makes the field across the wall, and the band order that follows
+(docs/theory.md §4.3, §4.16).
+
+A treatment that sums over sources outside the domain (mirror images, a dummy layer) gives them
+values u_g = P u + a (``values.ValueMap``), or per pair u_ig = alpha (P u + a)_g + beta u_i +
+gamma (``values.PairValues``: Takeda's chord). Their deviation from the field's own smooth
+continuation at the source,
+
+    D_ig = u_ig - u(y_g),
+
+is the extension lemma's D(y) of §4.2 sampled at the sources within the support of the band
+targets. With the source depths at a fixed fraction of h, max |D| = O(h^m*), m* the effective
+jump order of §4.3 (the first normal derivative that jumps, plus the order in h of that jump),
+so m* is the slope of ln max |D| against ln h over the levels (:func:`jump_order`), and the
+band order of an operator of differential order k is min(m* - k, 2) with the adjustments of
+§4.3 (:func:`band_order`). A vector field is split at each source into the normal component
+and the tangential ones (the divergence takes min(m*(v_n) - 1, m*(v_t)), §4.9).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .context import outside_frame
+
+__all__ = ["deviation", "jump_order", "band_order", "predict", "INTERIOR_ORDER", "ROUNDOFF",
+           "SETTLED"]
+
+INTERIOR_ORDER = 2     # the interior smoothing order of the registered kernels (§2)
+ROUNDOFF = 1e3         # deviations below ROUNDOFF eps_mach (field scale) are round-off
+SETTLED = 0.3          # a fitted m* within this of an integer is that integer
+
+
+def _outside(ctx, treatment):
+    """(block, source mask, outward normals, index of the value map) of every source set
+    beyond the walls that ``treatment`` sums over, in the order of ``boundary.value_maps``."""
+    out, k = [], 1
+    if ctx.has_images:
+        if "mirror" in treatment.sources:
+            img, blk = ctx.image_part()
+            ghost = img.wall_mask()
+            normal = np.zeros_like(img.y)
+            if ghost.any():
+                normal[ghost] = outside_frame(ctx.domain, img.y[ghost])[1]
+            out.append((blk, ghost, normal, k))
+        k += 1
+    if "layer" in treatment.sources:
+        lay, blk = ctx.layer()
+        out.append((blk, np.ones(lay.n, bool), lay.normal, k))
+    return out
+
+
+def _pair_values(vmap, u_src: np.ndarray, u_own: np.ndarray, rows: np.ndarray,
+                 cols: np.ndarray) -> np.ndarray:
+    """u_ig on the pairs (rows = targets i, cols = sources g): (P u + a)_g, or with pair values
+    alpha (P u + a)_g + beta u_i + gamma."""
+    base = vmap.apply(u_src)[cols]
+    p = vmap.pair
+    if p is None:
+        return base
+    return p.alpha[:, None] * base + p.beta[:, None] * u_own[rows] + p.gamma
+
+
+def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
+    """(max |D| of the scalar field or of the normal component, max |D| of the tangential
+    components (nan for a scalar), the field's scale max |u| over the fluid) over the pairs of
+    a band target and a source beyond the walls; all nan when ``treatment`` has no such sources.
+
+    ``maps``: the treatment's value maps for ``field`` (``boundary.value_maps``); ``field`` must
+    evaluate anywhere (an analytic field): its values beyond the walls are the continuation."""
+    u_src, u_own = field.value(ctx.y), field.value(ctx.x)
+    scale = float(np.max(np.linalg.norm(u_src, axis=1)))
+    parts = _outside(ctx, treatment)
+    if not parts:
+        return math.nan, math.nan, scale
+    vector = field.n_components > 1
+    dev_n, dev_t = 0.0, 0.0 if vector else math.nan
+    for blk, mask, normal, k in parts:
+        rows, cols = blk.pairs.rows, blk.pairs.indices
+        keep = mask[cols] & ctx.band[rows]
+        if not keep.any():
+            continue
+        vals = _pair_values(maps[k], u_src, u_own, rows, cols)[keep]
+        e = vals - field.value(blk.y[cols[keep]])
+        if not vector:
+            dev_n = max(dev_n, float(np.abs(e).max()))
+            continue
+        n = normal[cols[keep]]
+        en = np.einsum("ic,ic->i", e, n)
+        dev_n = max(dev_n, float(np.abs(en).max()))
+        dev_t = max(dev_t, float(np.linalg.norm(e - en[:, None] * n, axis=1).max()))
+    return dev_n, dev_t, scale
+
+
+def jump_order(h, dev, scale, window: int = 3) -> tuple[float, str]:
+    """(m*, how) from the deviations ``dev`` at the levels ``h`` (any order): the least-squares
+    slope of ln dev on ln h over the finest ``window`` levels whose deviation is above
+    ROUNDOFF eps_mach ``scale``; inf ("smooth") when the finest level's is below it (the
+    extension is exact to round-off); nan when it cannot be measured (fewer than two levels, a
+    single h)."""
+    h, dev, scale = (np.asarray(a, float) for a in (h, dev, scale))
+    ok = np.isfinite(dev) & np.isfinite(h) & (h > 0)
+    if not ok.any():
+        return math.nan, "no deviation measured"
+    h, dev, scale = h[ok], dev[ok], scale[ok]
+    order = np.argsort(h)
+    h, dev, scale = h[order], dev[order], scale[order]
+    floor = ROUNDOFF * np.finfo(float).eps * scale
+    if dev[0] <= floor[0]:
+        return math.inf, "smooth: exact to round-off"
+    above = np.flatnonzero(dev > floor)[:window]
+    hs = np.unique(h[above])
+    if len(hs) < 2:
+        return math.nan, "a single h: the order in h is not measured"
+    m = float(np.polyfit(np.log(h[above]), np.log(dev[above]), 1)[0])
+    return m, f"slope of ln max|D| over {len(above)} levels"
+
+
+def _settled(m: float) -> float:
+    """m rounded to an integer when within SETTLED of one (inf kept), else nan."""
+    if math.isinf(m):
+        return m
+    r = round(m)
+    return float(r) if abs(m - r) <= SETTLED else math.nan
+
+
+def band_order(m: float, m_t: float, treatment, form, norm: str = "linf") -> tuple[float, str]:
+    """(predicted band order, note) of ``form`` under ``treatment`` from the jump orders m*
+    (m_t: the tangential components' for a vector field, else nan), docs/theory.md §4.3:
+
+      min(m* - k, 2) with k = form.order; the divergence min(m*(v_n) - 1, m*(v_t), 2) (§4.9);
+      another operator on a vector field min(m*(v_n), m*(v_t)) - k; every gradient form alike,
+      the corrected one included (the support is complete, adjustment 1); L2 over the band
+      + 1/2 (§4.10).
+
+    nan, with the reason, for a treatment without sources beyond the walls (its table
+    prediction stands), for one that also divides by gamma (adjustment 2: it raises the order
+    by one only where the leading error is -(1 - gamma) times the exact value, which the
+    extension alone does not tell; the Bonet-Lok corrected gradient is unchanged by a row
+    factor and keeps its prediction) and for an m* that is not (near) an integer."""
+    if not treatment.ghosts:
+        return math.nan, "no extension (the theory table's prediction stands)"
+    if treatment.shepard and form.variant != "corrected":
+        return math.nan, (f"m* = {m:.2f}; divided by gamma over a complete support: +1 only "
+                          "where the leading error is -(1 - gamma) x exact (§4.3, adj. 2), "
+                          "not computed")
+    vector = form.acts_on == "vector"
+    mn, mt = _settled(m), _settled(m_t) if vector else math.inf
+    if math.isnan(mn) or math.isnan(mt):
+        what = f"m* = {m:.2f}" + (f", m*(v_t) = {m_t:.2f}" if vector else "")
+        return math.nan, f"{what}: not settled on an integer"
+    k = form.order
+    if vector and form.operator == "divergence":
+        p, rule = min(mn - 1, mt), "min(m*(v_n) - 1, m*(v_t), 2)"
+    elif vector:
+        p, rule = min(mn, mt) - k, f"min(m*(v_n), m*(v_t)) - {k}, capped at 2"
+    else:
+        p, rule = mn - k, f"min(m* - {k}, 2)"
+    p = float(min(p, INTERIOR_ORDER))
+    shown = "inf" if math.isinf(mn) else f"{mn:.0f}"
+    note = f"m* = {shown}" + (f", m*(v_t) = {mt:g}" if vector else "") + f": {rule}"
+    if norm == "l2":
+        return p + 0.5, note + " + 1/2 (L2 over the band)"
+    return p, note
+
+
+def predict(treatment, form, h, dev, dev_t, scale) -> tuple[float, float, dict]:
+    """(m*, m*(v_t), {norm: (predicted band order, note)}) of one case from its levels'
+    deviations (``deviation``): :func:`jump_order` then :func:`band_order` for the band's
+    L-infinity and L2 norms. m*(v_t) is nan for a scalar field."""
+    m, how = jump_order(h, dev, scale)
+    m_t = math.nan
+    if form.acts_on == "vector":
+        m_t, how_t = jump_order(h, dev_t, scale)
+        how = f"{how}; v_t: {how_t}"
+    out = {}
+    for norm in ("linf", "l2"):
+        p, note = band_order(m, m_t, treatment, form, norm)
+        out[norm] = (p, note if np.isfinite(p) or not treatment.ghosts else f"{note} ({how})")
+    return m, m_t, out
