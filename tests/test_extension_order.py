@@ -1,0 +1,159 @@
+"""The band order predicted from a treatment's own extension (docs/theory.md §4.16).
+
+The jump orders m* of the mirror rules, Takeda's chord and a value-jumping rule measured from
+their value maps at a flat wall; the catalogue-1d rows predicted from them agree with the
+expectations from the theory table; a wrong expectation is listed as a disagreement.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import tomllib
+
+from sphverify import boundary, gate, library, operators, report, study
+from sphverify.boundary import mirror, smoothness
+from sphverify.scene import scene_from_dict
+
+H = [0.02, 0.01, 0.005]
+
+
+def _jump_order(scene: dict, treatment: str) -> float:
+    """m* of ``treatment`` from its deviations at the levels H of ``scene`` (wendland-c4)."""
+    sc = scene_from_dict(scene)
+    field = study.fields(sc)["scalar"]
+    conditions = boundary.Conditions.of(sc.field)
+    t = boundary.get_treatment(treatment)
+    dev, scale = [], []
+    for level in sc.levels:
+        s = study.prepare(sc, "wendland-c4", level.h, level.eps)
+        d, _, u = smoothness.deviation(s, t, study.value_maps(t, s, field, conditions), field)
+        dev.append(d)
+        scale.append(u)
+    return smoothness.jump_order([lv.h for lv in sc.levels], dev, scale)[0]
+
+
+def _scene(make_scene_dict, treatment: str, data: str = "dirichlet") -> dict:
+    return make_scene_dict(field={"boundary": data},
+                           discretization={"kernels": ["wendland-c4"], "h": H},
+                           study={"treatments": [treatment]})
+
+
+@pytest.mark.parametrize("treatment, data, m", [
+    ("ghost-constant", "dirichlet", 1),
+    ("ghost-symmetric", "dirichlet", 1),
+    ("ghost-symmetric", "neumann", 3),
+    ("ghost-antisymmetric", "dirichlet", 2),
+    ("ghost-condition", "neumann", 3),
+    ("takeda", "dirichlet", 2),
+    ("morris1997", "dirichlet", 1),
+    ("adami2012", "dirichlet", 1),
+    ("marrone2011", "dirichlet", 2),
+])
+def test_jump_orders_of_the_extensions_at_a_flat_wall(make_scene_dict, treatment, data, m):
+    """§4.5: constant and Dirichlet-symmetric m = 1, Neumann-corrected symmetric 3, odd 2;
+    §4.7: Takeda's chord 2, the capped chord 1; §4.8: Adami 1, Marrone 2."""
+    got = _jump_order(_scene(make_scene_dict, treatment, data), treatment)
+    assert abs(got - m) < 0.2, f"{treatment} ({data}): m* = {got:.3f}, theory {m}"
+
+
+def _offset(wall, pre, g, dn, kind, conditions):
+    """The odd mirror plus a constant: the value jumps by 0.5 at the wall."""
+    return -np.ones(len(pre)), 2.0 * g + 0.5
+
+
+@pytest.fixture
+def jumping(monkeypatch):
+    """A user-like treatment whose ghosts carry 2 g - u_i + 0.5 (registered in a private copy of the
+    registry)."""
+    monkeypatch.setattr(boundary, "TREATMENTS", dict(boundary.TREATMENTS))
+
+    def values(ctx, part, field, conditions):
+        return mirror.extension(_offset, ctx.images, len(ctx.y), ctx.domain, field, conditions)
+    boundary.register_treatment(boundary.Treatment(
+        "ghost-offset", "mirror ghosts carrying 2 g - u_i + 0.5 (test)", sources=("mirror",),
+        values=values))
+    return "ghost-offset"
+
+
+def test_a_value_jump_is_order_zero_and_predicts_its_band_orders(make_scene_dict, jumping):
+    got = _jump_order(_scene(make_scene_dict, jumping), jumping)
+    assert abs(got) < 0.1
+    t = boundary.get_treatment(jumping)
+    orders = {(o, v): smoothness.band_order(got, math.nan, t, operators.get_operator(o, v))[0]
+              for o, v in [("interpolation", "plain"), ("gradient", "standard"),
+                           ("laplacian", "morris")]}
+    assert orders == {("interpolation", "plain"): 0, ("gradient", "standard"): -1,
+                      ("laplacian", "morris"): -2}
+
+
+def test_an_exact_extension_is_smooth_and_capped_at_the_interior_order(make_scene_dict):
+    """A linear field is extended exactly by the odd mirror: D is round-off, m* = inf, and the
+    prediction is the interior order 2 for every operator."""
+    scene = make_scene_dict(field={"u": "1 + 3*x"},
+                            discretization={"kernels": ["wendland-c4"], "h": H},
+                            study={"treatments": ["ghost-antisymmetric"]})
+    m = _jump_order(scene, "ghost-antisymmetric")
+    assert m == math.inf
+    t = boundary.get_treatment("ghost-antisymmetric")
+    assert smoothness.band_order(m, math.nan, t, operators.get_operator("laplacian", "morris")
+                                 )[0] == 2
+
+
+def test_jump_order_reads_a_power_law_and_refuses_a_single_h():
+    h = np.array([0.04, 0.02, 0.01])
+    assert smoothness.jump_order(h, 3.0 * h**2, np.ones(3))[0] == pytest.approx(2.0)
+    m, how = smoothness.jump_order(np.full(3, 0.02), np.array([1e-3, 2e-3, 3e-3]), np.ones(3))
+    assert math.isnan(m) and "single h" in how
+
+
+@pytest.fixture(scope="module")
+def catalogue_orders():
+    """(results, orders) of the catalogue-1d scene (its domain, field, operators and
+    treatments) on three levels at h/eps = 2.3, with the expectations' predictions filled in.
+    At a fixed h/eps the discrete sums have floors of their own (docs/theory.md §5.1): the
+    observed orders may differ from both predictions, which themselves must agree."""
+    with open(library.scene_file("catalogue-1d"), "rb") as f:
+        d = tomllib.load(f)
+    d["discretization"] = {"kernels": ["wendland-c4"], "h": [0.04, 0.02, 0.01],
+                           "h_over_eps": 2.3}
+    run = study.run(scene_from_dict(d))
+    return run.results, gate.predicted(run.orders, library.expected())
+
+
+def test_catalogue_1d_predictions_from_the_extension_match_the_theory_table(catalogue_orders):
+    catalogue_orders = catalogue_orders[1]
+    band = catalogue_orders[(catalogue_orders.region == "band")
+                            & (catalogue_orders.norm == "linf")]
+    both = band[band.predicted_ext.notna() & band.predicted.notna()]
+    assert len(both) >= 28, "every mirror rule, Takeda, Morris 1997, Adami and Marrone x 4"
+    wrong = both[both.predicted_ext != both.predicted]
+    assert wrong.empty, wrong[["treatment", "operator", "variant", "predicted", "predicted_ext",
+                               "ext_note"]].to_string()
+    none = band[band.treatment.isin(["truncation", "shepard", "boundary-integral"])]
+    assert none.predicted_ext.isna().all()
+    assert none.ext_note.str.contains("no extension").all()
+    gamma = band[(band.treatment == "takeda-gamma") & (band.operator == "laplacian")]
+    assert gamma.predicted_ext.isna().all() and gamma.ext_note.str.contains("gamma").all()
+    odd = report.disagreements(catalogue_orders)     # the observed order alone, if any:
+    assert (odd.predicted == odd.predicted_ext).all()   # at a fixed h/eps a discrete floor
+
+
+def test_a_planted_wrong_expectation_is_listed(catalogue_orders):
+    results, orders = catalogue_orders[0], catalogue_orders[1].copy()
+    sel = ((orders.treatment == "ghost-antisymmetric") & (orders.operator == "interpolation")
+           & (orders.region == "band") & (orders.norm == "linf"))
+    assert sel.sum() == 1
+    before = report.disagreements(orders)
+    orders.loc[sel, "predicted"] = 1.0
+    odd = report.disagreements(orders)
+    assert len(odd) == len(before) + 1
+    planted = odd[(odd.treatment == "ghost-antisymmetric") & (odd.operator == "interpolation")]
+    assert len(planted) == 1
+    assert planted.predicted_ext.iloc[0] == 2.0 and planted.predicted.iloc[0] == 1.0
+    text = report.markdown(results[results.role == "main"], orders, [])
+    listed = text.split("orders disagree")[1].split("\n## ")[0]
+    assert "ghost-antisymmetric" in listed and "None." not in listed
+    assert "(pred +1 · ext +2)" in text
