@@ -157,3 +157,30 @@ def test_a_planted_wrong_expectation_is_listed(catalogue_orders):
     listed = text.split("orders disagree")[1].split("\n## ")[0]
     assert "ghost-antisymmetric" in listed and "None." not in listed
     assert "(pred +1 · ext +2)" in text
+
+
+@pytest.mark.parametrize("kind, m_n, m_t", [("no-slip", 2, 2), ("free-slip", 2, 1)])
+def test_a_vector_extension_is_split_along_the_normal(make_scene_dict, kind, m_n, m_t):
+    """§4.5, §4.9 on the unit square: the wall's condition mirror is odd in every component on
+    a no-slip wall, odd in the normal one and even in the tangential one on a free-slip wall;
+    the divergence is predicted min(m*(v_n) - 1, m*(v_t), 2) = 1 for both."""
+    scene = make_scene_dict(2, field={"u": None, "v": ["sin(x + 0.3)*exp(y)", "cos(2*x) + x*y"],
+                                      "vector_boundary": kind},
+                            discretization={"kernels": ["wendland-c4"], "h": [0.08, 0.04, 0.02],
+                                            "h_over_eps": 2.0},
+                            study={"operators": ["divergence/standard"],
+                                   "treatments": ["ghost-condition"]})
+    sc = scene_from_dict(scene)
+    field = study.fields(sc)["vector"]
+    t = boundary.get_treatment("ghost-condition")
+    rows = []
+    for level in sc.levels:
+        s = study.prepare(sc, "wendland-c4", level.h, level.eps)
+        maps = study.value_maps(t, s, field, boundary.Conditions.of(sc.field))
+        rows.append(smoothness.deviation(s, t, maps, field))
+    dev, dev_t, scale = np.array(rows).T
+    form = operators.get_operator("divergence", "standard")
+    got_n, got_t, predicted = smoothness.predict(t, form, [lv.h for lv in sc.levels], dev,
+                                                 dev_t, scale)
+    assert abs(got_n - m_n) < 0.1 and abs(got_t - m_t) < 0.1, (got_n, got_t)
+    assert predicted["linf"][0] == 1 and predicted["l2"][0] == 1.5

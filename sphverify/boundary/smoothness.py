@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ..geometry import Box
 from .context import outside_frame
 
 __all__ = ["deviation", "jump_order", "band_order", "predict", "INTERIOR_ORDER", "ROUNDOFF",
@@ -33,22 +34,35 @@ ROUNDOFF = 1e3         # deviations below ROUNDOFF eps_mach (field scale) are ro
 SETTLED = 0.3          # a fitted m* within this of an integer is that integer
 
 
+def _one_wall(domain, y: np.ndarray, names: np.ndarray) -> np.ndarray:
+    """True for points beyond a single wall (not beyond an edge or a corner)."""
+    if not isinstance(domain, Box):
+        return names != "corner"
+    walled = ~np.asarray(domain.periodic)
+    lo, hi = np.asarray(domain.lo)[walled], np.asarray(domain.hi)[walled]
+    beyond = (y[:, walled] < lo) | (y[:, walled] > hi)
+    return beyond.sum(axis=1) <= 1
+
+
 def _outside(ctx, treatment):
-    """(block, source mask, outward normals, index of the value map) of every source set
-    beyond the walls that ``treatment`` sums over, in the order of ``boundary.value_maps``."""
+    """(block, source mask, outward normals, beyond a single wall, index of the value map) of
+    every source set beyond the walls that ``treatment`` sums over, in the order of
+    ``boundary.value_maps``."""
     out, k = [], 1
     if ctx.has_images:
         if "mirror" in treatment.sources:
             img, blk = ctx.image_part()
             ghost = img.wall_mask()
-            normal = np.zeros_like(img.y)
+            normal, single = np.zeros_like(img.y), np.zeros(img.n, bool)
             if ghost.any():
-                normal[ghost] = outside_frame(ctx.domain, img.y[ghost])[1]
-            out.append((blk, ghost, normal, k))
+                _, normal[ghost], _, names = outside_frame(ctx.domain, img.y[ghost])
+                single[ghost] = _one_wall(ctx.domain, img.y[ghost], names)
+            out.append((blk, ghost, normal, single, k))
         k += 1
     if "layer" in treatment.sources:
         lay, blk = ctx.layer()
-        out.append((blk, np.ones(lay.n, bool), lay.normal, k))
+        out.append((blk, np.ones(lay.n, bool), lay.normal, _one_wall(ctx.domain, lay.y, lay.wall),
+                    k))
     return out
 
 
@@ -67,6 +81,9 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
     """(max |D| of the scalar field or of the normal component, max |D| of the tangential
     components (nan for a scalar), the field's scale max |u| over the fluid) over the pairs of
     a band target and a source beyond the walls; all nan when ``treatment`` has no such sources.
+    A vector field is split along the normal at the sources beyond a single wall only: beyond
+    an edge or a corner there is no one normal, and the composed extension carries there the
+    first jumps of its walls (docs/theory.md §4.12).
 
     ``maps``: the treatment's value maps for ``field`` (``boundary.value_maps``); ``field`` must
     evaluate anywhere (an analytic field): its values beyond the walls are the continuation."""
@@ -77,9 +94,9 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
         return math.nan, math.nan, scale
     vector = field.n_components > 1
     dev_n, dev_t = 0.0, 0.0 if vector else math.nan
-    for blk, mask, normal, k in parts:
+    for blk, mask, normal, single, k in parts:
         rows, cols = blk.pairs.rows, blk.pairs.indices
-        keep = mask[cols] & ctx.band[rows]
+        keep = mask[cols] & ctx.band[rows] & (single[cols] if vector else True)
         if not keep.any():
             continue
         vals = _pair_values(maps[k], u_src, u_own, rows, cols)[keep]
