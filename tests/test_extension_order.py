@@ -106,7 +106,7 @@ def test_jump_order_reads_a_power_law_and_refuses_a_single_h():
     h = np.array([0.04, 0.02, 0.01])
     assert smoothness.jump_order(h, 3.0 * h**2, np.ones(3))[0] == pytest.approx(2.0)
     m, how = smoothness.jump_order(np.full(3, 0.02), np.array([1e-3, 2e-3, 3e-3]), np.ones(3))
-    assert math.isnan(m) and "single h" in how
+    assert math.isnan(m) and "fewer than two values of h" in how
 
 
 @pytest.fixture(scope="module")

@@ -80,7 +80,7 @@ def _pair_values(vmap, u_src: np.ndarray, u_own: np.ndarray, rows: np.ndarray,
 def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
     """(max |D| of the scalar field or of the normal component, max |D| of the tangential
     components (nan for a scalar), the field's scale max |u| over the fluid) over the pairs of
-    a band target and a source beyond the walls; all nan when ``treatment`` has no such sources.
+    a band target and a source beyond the walls; nan when there is no such pair.
     A vector field is split along the normal at the sources beyond a single wall only: beyond
     an edge or a corner there is no one normal, and the composed extension carries there the
     first jumps of its walls (docs/theory.md §4.12).
@@ -93,12 +93,13 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
     if not parts:
         return math.nan, math.nan, scale
     vector = field.n_components > 1
-    dev_n, dev_t = 0.0, 0.0 if vector else math.nan
+    dev_n, dev_t, seen = 0.0, 0.0 if vector else math.nan, False
     for blk, mask, normal, single, k in parts:
         rows, cols = blk.pairs.rows, blk.pairs.indices
         keep = mask[cols] & ctx.band[rows] & (single[cols] if vector else True)
         if not keep.any():
             continue
+        seen = True
         vals = _pair_values(maps[k], u_src, u_own, rows, cols)[keep]
         e = vals - field.value(blk.y[cols[keep]])
         if not vector:
@@ -108,15 +109,15 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
         en = np.einsum("ic,ic->i", e, n)
         dev_n = max(dev_n, float(np.abs(en).max()))
         dev_t = max(dev_t, float(np.linalg.norm(e - en[:, None] * n, axis=1).max()))
-    return dev_n, dev_t, scale
+    return (dev_n, dev_t, scale) if seen else (math.nan, math.nan, scale)
 
 
 def jump_order(h, dev, scale, window: int = 3) -> tuple[float, str]:
     """(m*, how) from the deviations ``dev`` at the levels ``h`` (any order): the least-squares
     slope of ln dev on ln h over the finest ``window`` levels whose deviation is above
     ROUNDOFF eps_mach ``scale``; inf ("smooth") when the finest level's is below it (the
-    extension is exact to round-off); nan when it cannot be measured (fewer than two levels, a
-    single h)."""
+    extension is exact to round-off); nan when it cannot be measured (fewer than two values of
+    h above round-off: a single level, a fixed-h path)."""
     h, dev, scale = (np.asarray(a, float) for a in (h, dev, scale))
     ok = np.isfinite(dev) & np.isfinite(h) & (h > 0)
     if not ok.any():
@@ -130,7 +131,7 @@ def jump_order(h, dev, scale, window: int = 3) -> tuple[float, str]:
     above = np.flatnonzero(dev > floor)[:window]
     hs = np.unique(h[above])
     if len(hs) < 2:
-        return math.nan, "a single h: the order in h is not measured"
+        return math.nan, "fewer than two values of h above round-off: no order in h"
     m = float(np.polyfit(np.log(h[above]), np.log(dev[above]), 1)[0])
     return m, f"slope of ln max|D| over {len(above)} levels"
 
