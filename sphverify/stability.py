@@ -46,7 +46,7 @@ from . import analysis, boundary, operators, study
 from .fields import AnalyticField
 
 __all__ = ["TARGETS", "NULL_TOL", "RIGHT_TOL", "DENSE_MAX", "parse_target", "operator_matrix",
-           "spectrum", "spectrum_row", "tasks", "run_task", "run", "verdicts"]
+           "spectrum", "spectrum_row", "tasks", "run_task", "tables", "run", "verdicts"]
 
 TARGETS = ("laplacian", "divgrad")
 NULL_TOL = 1e-8     # relative to rho: an eigenvalue this close to 0 is 0 (the null space)
@@ -150,7 +150,11 @@ def _sparse(M: sp.csr_matrix, symmetric: bool) -> dict:
     k = min(NEAR, n - 2)
     eig = spla.eigsh if symmetric else spla.eigs
     limit = {"maxiter": 50 * n}
-    big, ok_big = _arpack(eig, M, k=4, which="LM", tol=1e-8, **limit)
+    # the spectral radius: the largest |lambda| sit in a tight cluster (a diffusion operator's
+    # shortest waves), where ARPACK converges its vector slowly (4 minutes for 6400 unknowns
+    # at tol 1e-8) but the value fast: tol 1e-5 puts rho within ~1e-5 of itself in a second
+    wide = min(n - 1, 80)
+    big, ok_big = _arpack(eig, M, k=1, which="LM", tol=1e-5, ncv=min(n - 1, 40), **limit)
     rho = float(np.abs(big).max())
     sigma = NULL_TOL * rho     # not 0: a null space makes M itself singular
     near, ok_near = _arpack(eig, M, k=k, sigma=sigma, which="LM", tol=1e-10, **limit)
@@ -159,7 +163,6 @@ def _sparse(M: sp.csr_matrix, symmetric: bool) -> dict:
     # the top of a diffusion operator's spectrum clusters near 0: with ARPACK's default 20
     # Lanczos vectors the largest algebraic one took minutes (6400 unknowns, 200 neighbours
     # each), with 80 a second
-    wide = min(n - 1, 80)
     top, ok_top = _arpack(spla.eigsh, sym, k=1, which="LA", tol=1e-8, ncv=wide, **limit)
     abscissa = float(top.max())
     # the abscissa bounds max_real from above: at or below RIGHT_TOL rho nothing grows. Else
@@ -175,7 +178,7 @@ def _sparse(M: sp.csr_matrix, symmetric: bool) -> dict:
                                     ("abscissa", ok_top), ("rightmost", ok_right)) if not ok]
     return {"spectral_radius": rho, **_quantities(lam, rho, near, right), "abscissa": abscissa,
             "departure": 0.0 if symmetric else math.nan, "converged": not failed,
-            "method": f"arpack ({'symmetric, ' if symmetric else ''}4 largest |lambda|, "
+            "method": f"arpack ({'symmetric, ' if symmetric else ''}the largest |lambda|, "
                       f"{k} nearest 0, 4 rightmost unless the abscissa is <= 0; n_right and "
                       "n_null among these" + (f"; not converged: {', '.join(failed)}"
                                               if failed else "") + ")"}
@@ -269,16 +272,17 @@ def run_task(task: dict) -> tuple[list[dict], list[dict]]:
     return rows, heat_rows
 
 
+def tables(done: list[tuple[list[dict], list[dict]]]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The (stability, heat) tables of finished tasks (:func:`run_task`'s pairs), in order."""
+    return (pd.DataFrame([r for rows, _ in done for r in rows]),
+            pd.DataFrame([r for _, heat_rows in done for r in heat_rows]))
+
+
 def run(scenes) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(stability, heat) tables of the scenes that ask for stability (``[study] stability``),
-    made in this process: every task is one set of particles and a few eigenvalue problems."""
-    rows, heat_rows = [], []
-    for sc in scenes:
-        for task in tasks(sc):
-            r, hr = run_task(task)
-            rows += r
-            heat_rows += hr
-    return pd.DataFrame(rows), pd.DataFrame(heat_rows)
+    made in this process; ``study.run`` maps the same tasks on its executor."""
+    return tables([run_task(task) for sc in scenes for task in tasks(sc)])
+
 
 
 CASE = ("scene", "kernel", "operator", "variant", "treatment", "level", "path")

@@ -575,6 +575,29 @@ def _gathered(todo: list[dict], submit, done) -> list[list[dict]]:
     return out
 
 
+def _stability(scenes: list[Scene], map_tasks) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The operator spectra and heat runs of the scenes that ask (``[study] stability``), one
+    task per kernel and level on the run's executor (not cached: the spectra are cheap beside
+    what a cache check would cost to key)."""
+    from . import stability  # it imports this module
+
+    names = plugins.given()
+    todo = [t | {"kind": "stability", "plugins": names}
+            for sc in scenes for t in stability.tasks(sc)]
+    return stability.tables(map_tasks(todo, lambda i, rows: None) if todo else [])
+
+
+def _run_one(task: dict):
+    """What a worker runs: a stability task (``"kind": "stability"``: sphverify.stability's
+    spectra and heat runs of one level) or a measurement task (:func:`run_task`)."""
+    if task.get("kind") == "stability":
+        from . import stability  # it imports this module
+
+        plugins.load(task.get("plugins", ()))
+        return stability.run_task(task)
+    return run_task(task)
+
+
 def _executor_of(executor):
     """A ``distributed.Client`` stands for its executor (``Client.get_executor()``), once the
     plugin modules given to this process are on its workers."""
@@ -596,10 +619,10 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None):
     memory) is a RunError."""
     if executor == "serial":
         warm_up()
-        yield lambda todo, done: _in_order(todo, run_task, done)
+        yield lambda todo, done: _in_order(todo, _run_one, done)
         return
     if executor != "processes":
-        yield lambda todo, done: _gathered(todo, lambda t: executor.submit(run_task, t), done)
+        yield lambda todo, done: _gathered(todo, lambda t: executor.submit(_run_one, t), done)
         return
     # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
@@ -607,7 +630,7 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None):
 
     def submit(task: dict):
         with _sigint_ignored():
-            return pool.submit(run_task, task)
+            return pool.submit(_run_one, task)
 
     try:
         yield lambda todo, done: _gathered(todo, submit, done)
@@ -723,10 +746,8 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
                                              get_kernel(sc.kernels[0]).support)]
         if cells:
             results = pd.concat([results, sweep_(cells)], ignore_index=True)
+        spectra, heat = _stability(scenes, map_tasks)   # a last round: the scenes that ask
     provenance = results.groupby("scene")[["scene_hash", "code"]].first()
     orders = orders.join(provenance, on="scene")
-    from . import stability  # it imports this module
-
-    spectra, heat = stability.run(scenes)      # a last round, here: only the scenes that ask
     return Study([sc.name for sc in scenes], results, orders, sweep_.total, sweep_.reused,
                  spectra, heat)

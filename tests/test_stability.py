@@ -254,3 +254,14 @@ def test_a_spectrum_that_did_not_converge_is_no_claim_of_stability():
     assert stability.verdicts(rows, pd.DataFrame()).verdict.tolist() == ["undecided"]
     rows["converged"] = True
     assert stability.verdicts(rows, pd.DataFrame()).verdict.tolist() == ["stable"]
+
+
+def test_spectra_and_heat_runs_on_the_process_pool_equal_serial(make_scene_dict):
+    """study.run maps the stability tasks on its executor: the same tables as in this process
+    (the wall times aside)."""
+    scene = _heat_scene(make_scene_dict, ["ghost-antisymmetric", "shepard"], h=(0.1, 0.05))
+    serial, pooled = sv.run(scene), sv.run(scene, executor="processes")
+    for a, b in ((serial.stability, pooled.stability), (serial.heat, pooled.heat)):
+        assert len(a) and list(a.columns) == list(b.columns)
+        timed = [c for c in a.columns if c.endswith("seconds")]
+        pd.testing.assert_frame_equal(a.drop(columns=timed), b.drop(columns=timed))
