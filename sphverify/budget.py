@@ -33,6 +33,7 @@ import re
 from dataclasses import dataclass
 
 from . import boundary, operators
+from .domains import BOX_KINDS
 from .fields import AnalyticField
 from .geometry import make_domain
 from .kernels import KERNELS
@@ -100,7 +101,7 @@ def _pairs(scene, lo, hi, eps: float, radius: float, density: float, images: lis
     ``density`` per unit volume inside the domain widened on the axes with ``images``."""
     dim = scene.dim
     lengths = [b - a for a, b in zip(lo, hi)]
-    if scene.domain["kind"] in ("interval", "rectangle", "box"):
+    if scene.domain["kind"] in BOX_KINDS:
         n = math.prod(max(1, round(length / eps)) for length in lengths)
     else:
         n = math.prod(lengths) / eps**dim

@@ -438,16 +438,8 @@ class MeshDomain:
 
 
 def make_domain(domain: dict):
-    """The geometry object of a scene's validated ``[domain]`` table."""
-    kind = domain["kind"]
-    if kind in ("interval", "rectangle", "box"):
-        return Box(tuple(domain["lo"]), tuple(domain["hi"]), tuple(domain["periodic"]))
-    if kind in ("disc", "ball"):
-        return Ball(tuple(domain["center"]), domain["radius"])
-    if kind == "annulus":
-        return Annulus(tuple(domain["center"]), domain["inner"], domain["outer"])
-    if kind == "lshape":
-        return LSHAPE
-    from .references.fem import build_mesh
+    """The geometry object of a scene's validated ``[domain]`` table (its kind's ``build``:
+    sphverify.domains)."""
+    from .domains import get_domain
 
-    return MeshDomain(build_mesh(domain))
+    return get_domain(domain["kind"]).build(domain)

@@ -1,5 +1,6 @@
-"""Plugins: modules that register kernels, operators or treatments when they are imported
-(``sv.register_kernel``, ``sv.register_operator``, ``sv.register_treatment`` at module level).
+"""Plugins: modules that register kernels, operators, treatments or domain kinds when they are
+imported (``sv.register_kernel``, ``sv.register_operator``, ``sv.register_treatment``,
+``sv.register_domain`` at module level).
 
 Three ways to name one, and every process that validates a scene or runs a task loads them:
 
@@ -74,10 +75,10 @@ def load(names) -> None:
 
 def note(module: str | None) -> None:
     """Name the module a registration (``register_treatment``, ``register_operator``,
-    ``register_kernel``) was made from as a plugin of this process, as :func:`load` would: a
-    script that imports its own module and runs with ``executor="processes"`` needs nothing
-    more. The package's own modules and ``__main__`` (not importable by name: move the
-    registration into a module) are left out."""
+    ``register_kernel``, ``register_domain``) was made from as a plugin of this process, as
+    :func:`load` would: a script that imports its own module and runs with
+    ``executor="processes"`` needs nothing more. The package's own modules and ``__main__``
+    (not importable by name: move the registration into a module) are left out."""
     if not module or module == "__main__" or module.split(".")[0] == "sphverify":
         return
     if module not in _given:

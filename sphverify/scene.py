@@ -6,7 +6,8 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
     name, dim, description?
     [domain]          kind = interval | rectangle | box (bounds, periodic? bool or one per axis)
                       | disc | ball (center, radius) | annulus (center, inner, outer) | lshape
-                      | mesh (file, relative to the scene file)
+                      | mesh (file, relative to the scene file) | a plugin's kind: the
+                      registry of sphverify.domains (keys, walls, mesh of each kind)
     [field]           kind = "analytic": u = "expr" and/or v = ["expr", ...];
                       kind = "poisson" | "stokes" | "heat": the fem.ReferenceProblem keys;
                       boundary = "dirichlet" | "neumann" | "robin" or a table per wall name
@@ -26,15 +27,16 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 import tomllib
 
-from . import boundary, operators, plugins
+from . import boundary, domains, operators, plugins
+from .domains import BOX_KINDS, get_domain
 from .fields import AnalyticField, FieldError
 from .geometry import make_domain
 from .kernels import KERNELS
 from .paths import PathError, is_name, one_line, read_bounded
+from .tables import SceneError, check_keys, fail, floats, get
 
 __all__ = ["Scene", "Level", "SceneError", "load_scene", "scene_from_dict", "check_distinct"]
 
@@ -42,18 +44,11 @@ MAX_PARTICLES = 4_000_000   # per level; neighbour pairs and memory: budget.py
 MAX_LEVELS = 32             # resolutions per scene
 MIN_ACROSS = 4              # particles across the domain's narrowest width, at every level
 MAX_SCENE_BYTES = 1_000_000
-DOMAIN_DIM = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "ball": 3, "annulus": 2,
-              "lshape": 2, "mesh": None}
-DOMAIN_KINDS = tuple(DOMAIN_DIM)
 FIELD_KINDS = ("analytic", "poisson", "stokes", "heat")
 BOUNDARY_KINDS = boundary.conditions.SCALAR_KINDS
 VECTOR_KINDS = boundary.conditions.VECTOR_KINDS
 CONDITION_KEYS = {"boundary", "vector_boundary", "robin_coefficients"}
 LATTICES = ("cartesian", "hexagonal", "jittered", "polar")
-
-
-class SceneError(ValueError):
-    """A scene that cannot be run; the message is one line naming the key."""
 
 
 @dataclass(frozen=True)
@@ -98,108 +93,11 @@ class Scene:
         return "eps" if self.path == "fixed-h" else "h"
 
 
-def _fail(path: str, msg: str):
-    raise SceneError(f"{path}: {msg}")
-
-
-def _check_keys(table: dict, allowed: set[str], path: str) -> None:
-    for k in table:
-        if k not in allowed:
-            _fail(f"{path}.{k}" if path else k,
-                  f"unknown key (valid: {', '.join(sorted(allowed))})")
-
-
-def _get(table: dict, key: str, kind, path: str, default: Any = ..., choices=None):
-    full = f"{path}.{key}" if path else key
-    if key not in table:
-        if default is ...:
-            _fail(full, "missing")
-        return default
-    value = table[key]
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    if isinstance(value, bool) and bool not in kinds:
-        _fail(full, f"expected {kinds[0].__name__}, got a boolean")
-    if not isinstance(value, kinds):
-        _fail(full, f"expected {' or '.join(k.__name__ for k in kinds)}, "
-                    f"got {type(value).__name__} {value!r}")
-    if choices is not None and value not in choices:
-        _fail(full, f"unknown value '{value}' (valid: {', '.join(map(str, choices))})")
-    return value
-
-
-def _floats(value, path: str) -> list[float]:
-    items = value if isinstance(value, list) else [value]
-    out = []
-    for i, v in enumerate(items):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            _fail(f"{path}[{i}]", f"expected a finite number, got {v!r}")
-        out.append(float(v))
-    return out
-
-
 def _distinct(items: list, path: str) -> None:
     """Refuse an entry given twice: it would count twice in every fit and table."""
     for i, v in enumerate(items):
         if v in items[:i]:
-            _fail(f"{path}[{i}]", f"{one_line(repr(v), 60)} is given twice")
-
-
-def _box_domain(t: dict, kind: str, dim: int) -> dict:
-    _check_keys(t, {"kind", "bounds", "periodic"}, "domain")
-    bounds = _get(t, "bounds", list, "domain")
-    rows = [bounds] if dim == 1 and bounds and not isinstance(bounds[0], list) else bounds
-    if len(rows) != dim:
-        _fail("domain.bounds", f"expected {dim} [lo, hi] pair(s), got {bounds!r}")
-    lo, hi = [], []
-    for k, row in enumerate(rows):
-        pair = _floats(row, f"domain.bounds[{k}]") if isinstance(row, list) else None
-        if pair is None or len(pair) != 2 or not pair[0] < pair[1]:
-            _fail(f"domain.bounds[{k}]", f"expected [lo, hi] with lo < hi, got {row!r}")
-        lo.append(pair[0])
-        hi.append(pair[1])
-    periodic = _get(t, "periodic", (bool, list), "domain", False)
-    periodic = [periodic] * dim if isinstance(periodic, bool) else periodic
-    if len(periodic) != dim or not all(isinstance(p, bool) for p in periodic):
-        _fail("domain.periodic", f"expected a boolean or {dim} booleans, got {periodic!r}")
-    return {"kind": kind, "lo": lo, "hi": hi, "periodic": list(periodic)}
-
-
-def _positive(t: dict, key: str) -> float:
-    v = _floats(_get(t, key, (int, float), "domain"), f"domain.{key}")[0]
-    if v <= 0:
-        _fail(f"domain.{key}", f"must be positive, got {v:g}")
-    return v
-
-
-def _domain(t: dict, dim: int, base: Path) -> dict:
-    kind = _get(t, "kind", str, "domain", choices=DOMAIN_KINDS)
-    want = DOMAIN_DIM[kind]
-    if want is not None and want != dim:
-        _fail("domain.kind", f"'{kind}' is {want}-D but dim = {dim}")
-    if kind in ("interval", "rectangle", "box"):
-        return _box_domain(t, kind, dim)
-    if kind in ("disc", "ball"):
-        _check_keys(t, {"kind", "center", "radius"}, "domain")
-        center = _floats(_get(t, "center", list, "domain"), "domain.center")
-        if len(center) != dim:
-            _fail("domain.center", f"expected {dim} coordinates, got {center!r}")
-        return {"kind": kind, "center": center, "radius": _positive(t, "radius")}
-    if kind == "annulus":
-        _check_keys(t, {"kind", "center", "inner", "outer"}, "domain")
-        center = _floats(_get(t, "center", list, "domain"), "domain.center")
-        inner, outer = _positive(t, "inner"), _positive(t, "outer")
-        if len(center) != 2 or not inner < outer:
-            _fail("domain", "an annulus needs a 2-D center and inner < outer")
-        return {"kind": kind, "center": center, "inner": inner, "outer": outer}
-    if kind == "lshape":
-        _check_keys(t, {"kind"}, "domain")
-        return {"kind": kind}
-    _check_keys(t, {"kind", "file"}, "domain")
-    path = Path(_get(t, "file", str, "domain"))
-    path = path if path.is_absolute() else (base / path)
-    if not path.exists():
-        _fail("domain.file", f"no such mesh file '{path}'")
-    return {"kind": kind, "file": str(path.resolve())}
+            fail(f"{path}[{i}]", f"{one_line(repr(v), 60)} is given twice")
 
 
 FEM_KEYS = {"f", "dirichlet", "neumann", "robin", "exact", "velocity", "exact_velocity",
@@ -207,87 +105,80 @@ FEM_KEYS = {"f", "dirichlet", "neumann", "robin", "exact", "velocity", "exact_ve
             "target_error", "max_dofs"}
 
 
-def fem_domain(domain: dict) -> dict:
-    """The scene's domain in the form of ``fem.ReferenceProblem``."""
-    if domain["kind"] in ("interval", "rectangle", "box"):
-        bounds = [[a, b] for a, b in zip(domain["lo"], domain["hi"])]
-        return {"kind": domain["kind"], "bounds": bounds[0] if len(bounds) == 1 else bounds}
-    return dict(domain)
+def fem_domain(domain: dict) -> dict | None:
+    """The scene's domain in the form of ``fem.ReferenceProblem`` (its kind's ``mesh``), or None
+    when the kind has no mesh."""
+    return get_domain(domain["kind"]).mesh(domain)
 
 
-def _wall_names(domain: dict, dim: int) -> list[str]:
-    """The names a per-wall condition table may use (geometry: box faces 'x-', 'x+', ...; the
-    annulus 'inner', 'outer'; the L-shape's edges 'e0'..'e5'; a disc or ball 'wall')."""
-    kind = domain["kind"]
-    if kind in ("interval", "rectangle", "box"):
-        return ["xyz"[k] + s for k in range(dim) for s in "-+" if not domain["periodic"][k]]
-    if kind == "annulus":
-        return ["inner", "outer"]
-    if kind == "lshape":
-        return [f"e{k}" for k in range(6)]
-    return ["wall"]
+def _meshable(domain: dict, path: str, what: str) -> None:
+    """Refuse a FEM reference on a domain kind that gives no mesh."""
+    if fem_domain(domain) is None:
+        fail(path, f"{what} is solved on a mesh of the domain, and the '{domain['kind']}' "
+                   "domain kind gives none (its DomainKind.mesh is None)")
 
 
 def _condition(t: dict, key: str, kinds, walls: list[str], default):
     """A condition key: one kind, or a table of kinds per wall name (``default`` for the rest)."""
-    value = _get(t, key, (str, dict), "field", default)
+    value = get(t, key, (str, dict), "field", default)
     if value is None or isinstance(value, str):
         if value is not None and value not in kinds:
-            _fail(f"field.{key}", f"unknown value '{value}' (valid: {', '.join(kinds)})")
+            fail(f"field.{key}", f"unknown value '{value}' (valid: {', '.join(kinds)})")
         return value
     for name, v in value.items():
         if name != "default" and name not in walls:
-            _fail(f"field.{key}.{name}", f"no such wall (valid: default, {', '.join(walls)})")
+            fail(f"field.{key}.{name}", f"no such wall (valid: default, {', '.join(walls)})")
         if v not in kinds:
-            _fail(f"field.{key}.{name}", f"unknown value {v!r} (valid: {', '.join(kinds)})")
+            fail(f"field.{key}.{name}", f"unknown value {v!r} (valid: {', '.join(kinds)})")
     return dict(value)
 
 
 def _conditions(t: dict, domain: dict, dim: int) -> dict:
     """The validated wall-condition keys of ``[field]`` (boundary.conditions)."""
-    walls = _wall_names(domain, dim)
+    walls = get_domain(domain["kind"]).walls(domain)
     out = {"boundary": _condition(t, "boundary", BOUNDARY_KINDS, walls, "dirichlet")}
     vector = _condition(t, "vector_boundary", VECTOR_KINDS, walls, None)
     if vector is not None:
         out["vector_boundary"] = vector
     if "robin_coefficients" in t:
-        ab = _floats(_get(t, "robin_coefficients", list, "field"), "field.robin_coefficients")
+        ab = floats(get(t, "robin_coefficients", list, "field"), "field.robin_coefficients")
         if len(ab) != 2 or ab[1] == 0:
-            _fail("field.robin_coefficients",
+            fail("field.robin_coefficients",
                   f"expected [a, b] with b != 0 (a u + b du/dn = g), got {ab!r}")
         out["robin_coefficients"] = ab
     return out
 
 
 def _field(t: dict, dim: int, domain: dict) -> dict:
-    kind = _get(t, "kind", str, "field", "analytic", choices=FIELD_KINDS)
+    kind = get(t, "kind", str, "field", "analytic", choices=FIELD_KINDS)
     conditions = _conditions(t, domain, dim)
     if kind != "analytic":
-        _check_keys(t, {"kind"} | CONDITION_KEYS | FEM_KEYS, "field")
+        check_keys(t, {"kind"} | CONDITION_KEYS | FEM_KEYS, "field")
         from .references.fem import FEMError, ReferenceProblem
 
         if any(domain.get("periodic", [])):
-            _fail("field.kind", f"a '{kind}' reference needs a domain without periodic axes")
+            fail("field.kind", f"a '{kind}' reference needs a domain without periodic axes")
+        _meshable(domain, "field.kind", f"a '{kind}' reference")
         try:
             problem = ReferenceProblem(kind=kind, domain=fem_domain(domain),
                                        **{k: v for k, v in t.items() if k in FEM_KEYS})
         except (FEMError, FieldError, TypeError) as e:
-            _fail("field", str(e).splitlines()[0])
+            fail("field", str(e).splitlines()[0])
         return {"kind": kind, **conditions, "problem": problem.to_dict()}
-    _check_keys(t, {"kind", "u", "v"} | CONDITION_KEYS, "field")
+    check_keys(t, {"kind", "u", "v"} | CONDITION_KEYS, "field")
     out = {"kind": kind, **conditions}
     if "u" not in t and "v" not in t:
-        _fail("field", "needs a scalar field u = \"...\" or a vector field v = [...]")
+        fail("field", "needs a scalar field u = \"...\" or a vector field v = [...]")
     for key in ("u", "v"):
         if key not in t:
             continue
-        value = _get(t, key, str if key == "u" else list, "field")
+        value = get(t, key, str if key == "u" else list, "field")
         if key == "v" and (len(value) != dim or not all(isinstance(s, str) for s in value)):
-            _fail("field.v", f"expected {dim} expression strings, got {value!r}")
+            fail("field.v", f"expected {dim} expression strings, got {value!r}")
         try:
             AnalyticField.from_text(value, dim)
         except FieldError as e:
-            _fail(f"field.{key}", str(e))
+            fail(f"field.{key}", str(e))
         out[key] = value
     return out
 
@@ -310,7 +201,7 @@ def _check_periodic(domain: dict, fld: dict, dim: int) -> None:
             for q in (f.value, f.gradient):
                 qa, qb = q(a), q(b)
                 if not np.allclose(qa, qb, rtol=1e-9, atol=1e-9 * (1 + np.abs(qa).max())):
-                    _fail(f"field.{key}", f"not periodic across axis {k} of the domain "
+                    fail(f"field.{key}", f"not periodic across axis {k} of the domain "
                                           f"[{lo[k]:g}, {hi[k]:g}] (value or gradient differ)")
 
 
@@ -319,7 +210,7 @@ def _check_extent(domain: dict) -> None:
     if domain["kind"] != "mesh":
         geo = make_domain(domain)
         if not all(math.isfinite(b - a) for a, b in zip(geo.lo, geo.hi)):
-            _fail("domain", "its extent overflows double precision: use smaller coordinates")
+            fail("domain", "its extent overflows double precision: use smaller coordinates")
 
 
 def _probe_finite(domain: dict, fld: dict, dim: int) -> None:
@@ -337,7 +228,7 @@ def _probe_finite(domain: dict, fld: dict, dim: int) -> None:
     def grid(t: np.ndarray) -> np.ndarray:
         axes = np.meshgrid(*[lo[k] + (hi[k] - lo[k]) * t for k in range(dim)], indexing="ij")
         x = np.stack([a.ravel() for a in axes], axis=1)
-        return x if domain["kind"] in ("interval", "rectangle", "box") else x[geo.contains(x)]
+        return x if domain["kind"] in BOX_KINDS else x[geo.contains(x)]
 
     nodes, mids = grid(np.linspace(0.0, 1.0, 9)), grid((np.arange(8) + 0.5) / 8)
     for key in ("u", "v"):
@@ -346,23 +237,8 @@ def _probe_finite(domain: dict, fld: dict, dim: int) -> None:
             try:
                 f.value(nodes), f.gradient(nodes), f.hessian(mids)
             except FieldError as e:
-                _fail(f"field.{key}", f"{e}: a field and its first and second derivatives must "
+                fail(f"field.{key}", f"{e}: a field and its first and second derivatives must "
                                       "be finite on the closed domain")
-
-
-def _widths(domain: dict, lo, hi) -> list[tuple[str, float]]:
-    """The domain's narrowest widths, each with the key it comes from."""
-    kind = domain["kind"]
-    if kind in ("interval", "rectangle", "box"):
-        return [(f"domain.bounds[{k}]", b - a) for k, (a, b) in enumerate(zip(lo, hi))]
-    if kind in ("disc", "ball"):
-        return [("domain.radius", 2.0 * domain["radius"])]
-    if kind == "annulus":
-        return [("domain.outer - domain.inner", domain["outer"] - domain["inner"])]
-    if kind == "lshape":
-        return [("domain (the L-shape's arms)", 1.0)]      # geometry.LSHAPE: unit-wide arms
-    return [(f"domain.file (axis {k} of its bounding box)", b - a)
-            for k, (a, b) in enumerate(zip(lo, hi))]
 
 
 def _counts(domain: dict, lattice: str, eps: float, lo, hi) -> tuple[int, ...]:
@@ -375,18 +251,18 @@ def _check_resolved(domain: dict, levels: list[Level], lattice: str, lo, hi) -> 
     """Every level must put at least MIN_ACROSS particles across the domain's narrowest width
     (a domain smaller than one spacing holds one particle, and any operator is then 'exact'),
     and no two levels may be the same particles (a fixed-h path whose eps round alike)."""
-    box = domain["kind"] in ("interval", "rectangle", "box")
+    box = domain["kind"] in BOX_KINDS
     seen = {}
     for i, lv in enumerate(levels):
-        for key, width in _widths(domain, lo, hi):
+        for key, width in get_domain(domain["kind"]).widths(domain, lo, hi):
             across = round(width / lv.eps) if box else math.floor(width / lv.eps)
             if across < MIN_ACROSS:
-                _fail(f"discretization (level {i})",
+                fail(f"discretization (level {i})",
                       f"eps = {lv.eps:g} leaves {across} particle(s) across {key} = {width:g} "
                       f"(at least {MIN_ACROSS}): refine eps or enlarge the domain")
         same = (lv.h, _counts(domain, lattice, lv.eps, lo, hi) if box else lv.eps)
         if same in seen:
-            _fail(f"discretization (level {i})",
+            fail(f"discretization (level {i})",
                   f"the same particles as level {seen[same]} (eps = {lv.eps:g} rounds to the "
                   f"same lattice on this domain): drop one")
         seen[same] = i
@@ -399,11 +275,11 @@ def _stability(names: list) -> tuple[str, ...]:
     _distinct(names, "study.stability")
     for i, name in enumerate(names):
         if not isinstance(name, str):
-            _fail(f"study.stability[{i}]", f"expected a string, got {name!r}")
+            fail(f"study.stability[{i}]", f"expected a string, got {name!r}")
         try:
             parse_target(name)
         except KeyError as e:
-            _fail(f"study.stability[{i}]", e.args[0])
+            fail(f"study.stability[{i}]", e.args[0])
     return tuple(names)
 
 
@@ -416,53 +292,54 @@ def _heat(table: dict | None, stability: tuple[str, ...], domain: dict, dim: int
     from .references.fem import FEMError
 
     if not any(s.startswith("laplacian/") for s in stability):
-        _fail("study.heat", "steps a Laplacian: name one in study.stability")
+        fail("study.heat", "steps a Laplacian: name one in study.stability")
     if any(domain.get("periodic", [])):
-        _fail("study.heat", "its FEM reference needs a domain without periodic axes")
-    _check_keys(table, FEM_KEYS - {"velocity", "exact_velocity", "exact_pressure"},
+        fail("study.heat", "its FEM reference needs a domain without periodic axes")
+    _meshable(domain, "study.heat", "its FEM reference")
+    check_keys(table, FEM_KEYS - {"velocity", "exact_velocity", "exact_pressure"},
                 "study.heat")
     try:
         return problem_of(table, domain, dim, boundary_kind).to_dict()
     except (FEMError, FieldError, ValueError, TypeError) as e:
-        _fail("study.heat", str(e).splitlines()[0])
+        fail("study.heat", str(e).splitlines()[0])
 
 
 def _levels(t: dict) -> tuple[list[Level], str]:
-    h = _floats(_get(t, "h", (list, int, float), "discretization"), "discretization.h")
+    h = floats(get(t, "h", (list, int, float), "discretization"), "discretization.h")
     paths = [k for k in ("h_over_eps", "eps_exponent", "eps") if k in t]
     if len(paths) != 1:
-        _fail("discretization", "give exactly one refinement path: h_over_eps, "
+        fail("discretization", "give exactly one refinement path: h_over_eps, "
                                 "eps_exponent (with eps_coefficient), or eps (with a single h)")
     if any(v <= 0 for v in h):
-        _fail("discretization.h", "every h must be positive")
+        fail("discretization.h", "every h must be positive")
     _distinct(h, "discretization.h")
     if paths[0] == "h_over_eps":
-        ratio = _floats(_get(t, "h_over_eps", (int, float), "discretization"),
+        ratio = floats(get(t, "h_over_eps", (int, float), "discretization"),
                         "discretization.h_over_eps")[0]
         if ratio <= 0:
-            _fail("discretization.h_over_eps", f"must be positive, got {ratio:g}")
+            fail("discretization.h_over_eps", f"must be positive, got {ratio:g}")
         levels, path = [Level(v, v / ratio) for v in h], f"h/eps={ratio:g}"
     elif paths[0] == "eps_exponent":
-        p = _floats(_get(t, "eps_exponent", (int, float), "discretization"),
+        p = floats(get(t, "eps_exponent", (int, float), "discretization"),
                     "discretization.eps_exponent")[0]
-        c = _floats(_get(t, "eps_coefficient", (int, float), "discretization", 1.0),
+        c = floats(get(t, "eps_coefficient", (int, float), "discretization", 1.0),
                     "discretization.eps_coefficient")[0]
         levels, path = [Level(v, c * v**p) for v in h], f"eps={c:g}h^{p:g}"
     else:
         if len(h) != 1:
-            _fail("discretization.h", "a fixed-h path (eps = [...]) takes a single h")
-        eps = _floats(_get(t, "eps", list, "discretization"), "discretization.eps")
+            fail("discretization.h", "a fixed-h path (eps = [...]) takes a single h")
+        eps = floats(get(t, "eps", list, "discretization"), "discretization.eps")
         _distinct(eps, "discretization.eps")
         levels, path = [Level(h[0], e) for e in eps], "fixed-h"
     if len(levels) < 2:
-        _fail("discretization", "an order needs at least two resolutions")
+        fail("discretization", "an order needs at least two resolutions")
     if len(levels) > MAX_LEVELS:
-        _fail("discretization", f"{len(levels)} resolutions (limit {MAX_LEVELS})")
+        fail("discretization", f"{len(levels)} resolutions (limit {MAX_LEVELS})")
     for i, lv in enumerate(levels):
         if lv.eps <= 0:
-            _fail(f"discretization (level {i})", "eps must be positive")
+            fail(f"discretization (level {i})", "eps must be positive")
         if lv.h < lv.eps:
-            _fail(f"discretization (level {i})",
+            fail(f"discretization (level {i})",
                   f"h = {lv.h:g} is smaller than the particle spacing eps = {lv.eps:g} allows "
                   f"(h/eps = {lv.h / lv.eps:.3g} < 1)")
     return levels, path
@@ -474,15 +351,15 @@ def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
     _distinct(names, "study.operators")
     for i, name in enumerate(names):
         if not isinstance(name, str):
-            _fail(f"study.operators[{i}]", f"expected a string, got {name!r}")
+            fail(f"study.operators[{i}]", f"expected a string, got {name!r}")
         op, _, variant = name.partition("/")
         if op not in known:
-            _fail(f"study.operators[{i}]", f"unknown operator '{op}' (valid: {', '.join(known)})")
+            fail(f"study.operators[{i}]", f"unknown operator '{op}' (valid: {', '.join(known)})")
         forms = [operators.OPERATORS[k] for k in sorted(operators.OPERATORS) if k[0] == op]
         if variant:
             valid = [f.variant for f in forms]
             if variant not in valid:
-                _fail(f"study.operators[{i}]",
+                fail(f"study.operators[{i}]",
                       f"unknown variant '{variant}' of {op} (valid: {', '.join(valid)})")
             forms = [f for f in forms if f.variant == variant]
         else:
@@ -491,10 +368,10 @@ def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
                   or (f.acts_on == "vector" and has_v)]
         if not usable:
             need = "a vector field v" if forms[0].acts_on == "vector" else "a scalar field u"
-            _fail(f"study.operators[{i}]", f"'{name}' needs {need} in [field]")
+            fail(f"study.operators[{i}]", f"'{name}' needs {need} in [field]")
         again = [f"{f.operator}/{f.variant}" for f in usable if (f.operator, f.variant) in out]
         if again:
-            _fail(f"study.operators[{i}]", f"'{name}' repeats {', '.join(again)}, "
+            fail(f"study.operators[{i}]", f"'{name}' repeats {', '.join(again)}, "
                                            "already named by an earlier entry")
         out += [(f.operator, f.variant) for f in usable]
     return out
@@ -509,7 +386,7 @@ def _check_mps_reach(ops, kernels, levels, mps_re) -> None:
     for i, lv in enumerate(levels):
         for k in kernels:
             if KERNELS[k].support(lv.h) < max(mps_re) * lv.eps * (1.0 + 1e-9):
-                _fail(f"discretization (level {i})",
+                fail(f"discretization (level {i})",
                       f"{mps[0]} needs the support of {k} ({KERNELS[k].support(lv.h):g}) to "
                       f"reach re = {max(mps_re):g} eps = {max(mps_re) * lv.eps:g}: raise h/eps")
 
@@ -521,75 +398,75 @@ def _mesh_bounds(domain: dict, dim: int):
     try:
         mesh = build_mesh(domain)
     except FEMError as e:
-        _fail("domain.file", str(e).splitlines()[0])
+        fail("domain.file", str(e).splitlines()[0])
     if mesh.dim() != dim:
-        _fail("domain.file", f"the mesh is {mesh.dim()}-D but dim = {dim}")
+        fail("domain.file", f"the mesh is {mesh.dim()}-D but dim = {dim}")
     return mesh.p.min(axis=1), mesh.p.max(axis=1)
 
 
 def _portable(data: dict, domain: dict) -> dict:
-    """The scene as given, with a mesh file's path made absolute, so that the task dict a
-    worker re-validates does not depend on the worker's current directory."""
-    if domain["kind"] != "mesh":
-        return data
-    return {**data, "domain": {**data["domain"], "file": domain["file"]}}
+    """The scene as given, with its domain's file paths (a mesh file's) made absolute, so that
+    the task dict a worker re-validates does not depend on the worker's current directory."""
+    files = {k: domain[k] for k, key in get_domain(domain["kind"]).keys.items()
+             if key.type == "file" and k in domain}
+    return {**data, "domain": {**data["domain"], **files}} if files else data
 
 
 def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     """Validate a scene given as a plain dict (the parsed TOML); the installed plugins
     (entry points, :mod:`sphverify.plugins`) are loaded first, so their names are known."""
     plugins.load_entry_points()
-    _check_keys(data, {"name", "dim", "description", "domain", "field", "discretization",
+    check_keys(data, {"name", "dim", "description", "domain", "field", "discretization",
                        "study"}, "")
-    name = _get(data, "name", str, "")
+    name = get(data, "name", str, "")
     if not is_name(name):
-        _fail("name", f"{one_line(repr(name), 60)} is not a usable name: letters, digits and "
+        fail("name", f"{one_line(repr(name), 60)} is not a usable name: letters, digits and "
                       ". _ - + only, at most 80 characters, starting with a letter or digit")
-    dim = _get(data, "dim", int, "", choices=(1, 2, 3))
+    dim = get(data, "dim", int, "", choices=(1, 2, 3))
     for section in ("domain", "field", "discretization", "study"):
-        _get(data, section, dict, "")
+        get(data, section, dict, "")
     base = Path(origin).parent if origin != "<scene>" else Path.cwd()
-    domain = _domain(data["domain"], dim, base)
+    domain = domains.validate(data["domain"], dim, base)
     _check_extent(domain)
     fld = _field(data["field"], dim, domain)
     _probe_finite(domain, fld, dim)
     _check_periodic(domain, fld, dim)
     disc = data["discretization"]
-    _check_keys(disc, {"kernels", "h", "h_over_eps", "eps_exponent", "eps_coefficient", "eps",
+    check_keys(disc, {"kernels", "h", "h_over_eps", "eps_exponent", "eps_coefficient", "eps",
                        "lattice", "jitter", "seed", "mps_re"}, "discretization")
-    mps_re = tuple(_floats(_get(disc, "mps_re", list, "discretization", [2.1, 3.1]),
+    mps_re = tuple(floats(get(disc, "mps_re", list, "discretization", [2.1, 3.1]),
                            "discretization.mps_re"))
     if len(mps_re) != 2 or min(mps_re) <= 0:
-        _fail("discretization.mps_re", "expected two positive radii in units of the spacing "
+        fail("discretization.mps_re", "expected two positive radii in units of the spacing "
                                        f"(gradient-divergence, Laplacian), got {list(mps_re)!r}")
-    kernels = _get(disc, "kernels", list, "discretization")
+    kernels = get(disc, "kernels", list, "discretization")
     for i, k in enumerate(kernels):
         if not isinstance(k, str):
-            _fail(f"discretization.kernels[{i}]", f"expected a kernel name, got {k!r}")
+            fail(f"discretization.kernels[{i}]", f"expected a kernel name, got {k!r}")
         if k not in KERNELS:
-            _fail(f"discretization.kernels[{i}]",
+            fail(f"discretization.kernels[{i}]",
                   f"unknown kernel '{k}' (valid: {', '.join(sorted(KERNELS))})")
     if not kernels:
-        _fail("discretization.kernels", "name at least one kernel")
+        fail("discretization.kernels", "name at least one kernel")
     _distinct(kernels, "discretization.kernels")
     levels, path = _levels(disc)
-    lattice = _get(disc, "lattice", str, "discretization", "cartesian", choices=LATTICES)
+    lattice = get(disc, "lattice", str, "discretization", "cartesian", choices=LATTICES)
     if lattice == "hexagonal" and dim != 2:
-        _fail("discretization.lattice", "the hexagonal lattice is 2-D only")
-    jitter = float(_get(disc, "jitter", (int, float), "discretization",
+        fail("discretization.lattice", "the hexagonal lattice is 2-D only")
+    jitter = float(get(disc, "jitter", (int, float), "discretization",
                         0.25 if lattice == "jittered" else 0.0))
     if not 0.0 <= jitter < 0.5 or (jitter and lattice != "jittered"):
-        _fail("discretization.jitter", "a fraction of eps in [0, 0.5), with lattice = 'jittered'")
-    seed = _get(disc, "seed", int, "discretization", 0)
+        fail("discretization.jitter", "a fraction of eps in [0, 0.5), with lattice = 'jittered'")
+    seed = get(disc, "seed", int, "discretization", 0)
     if seed < 0:
-        _fail("discretization.seed", f"must be a non-negative integer, got {seed}")
-    box = domain["kind"] in ("interval", "rectangle", "box")
+        fail("discretization.seed", f"must be a non-negative integer, got {seed}")
+    box = domain["kind"] in BOX_KINDS
     if lattice == "polar" and not (domain["kind"] == "annulus"
                                    or (domain["kind"] == "disc" and dim == 2)):
-        _fail("discretization.lattice", f"the polar lattice fills a disc or an annulus (this is "
+        fail("discretization.lattice", f"the polar lattice fills a disc or an annulus (this is "
                                         f"a {domain['kind']})")
     if not box and lattice not in ("cartesian", "polar"):
-        _fail("discretization.lattice", f"the {lattice} lattice needs an interval, rectangle or "
+        fail("discretization.lattice", f"the {lattice} lattice needs an interval, rectangle or "
                                         f"box domain (this is a {domain['kind']})")
     if domain["kind"] == "mesh":
         lo, hi = _mesh_bounds(domain, dim)
@@ -600,72 +477,72 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     for i, lv in enumerate(levels):
         n = volume / lv.eps**dim
         if n > MAX_PARTICLES:
-            _fail(f"discretization (level {i})",
+            fail(f"discretization (level {i})",
                   f"h = {lv.h:g}, eps = {lv.eps:g} needs ~{n:.2g} particles "
                   f"(limit {MAX_PARTICLES:.0e}); coarsen it")
     _check_resolved(domain, levels, lattice, lo, hi)
     study = data["study"]
-    _check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
+    check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
                         "stability", "heat"}, "study")
-    formulations = _get(study, "levels", list, "study", ["discrete"])
+    formulations = get(study, "levels", list, "study", ["discrete"])
     for i, lv in enumerate(formulations):
         if lv not in ("discrete", "continuous"):
-            _fail(f"study.levels[{i}]", f"unknown level {lv!r} (valid: discrete, continuous)")
+            fail(f"study.levels[{i}]", f"unknown level {lv!r} (valid: discrete, continuous)")
     if not formulations:
-        _fail("study.levels", "name at least one level (valid: discrete, continuous)")
+        fail("study.levels", "name at least one level (valid: discrete, continuous)")
     _distinct(formulations, "study.levels")
-    quad = _get(study, "quadrature", int, "study", 16)
+    quad = get(study, "quadrature", int, "study", 16)
     if quad < 2:
-        _fail("study.quadrature", f"quadrature nodes spacing h/{quad}: give at least 2")
+        fail("study.quadrature", f"quadrature nodes spacing h/{quad}: give at least 2")
     if "continuous" in formulations and not box:
-        _fail("study.levels", "the continuous formulation is evaluated by Gauss quadrature on "
+        fail("study.levels", "the continuous formulation is evaluated by Gauss quadrature on "
                               "box domains only (interval, rectangle, box)")
     if "continuous" in formulations:   # 5 Gauss points per cell and axis, h/quad cells
         for lv in levels:
             n_nodes = volume * (5 * quad / lv.h) ** dim
             if n_nodes > MAX_PARTICLES * 4:
-                _fail("study.quadrature", f"the continuous level at h = {lv.h:g} needs "
+                fail("study.quadrature", f"the continuous level at h = {lv.h:g} needs "
                                           f"~{n_nodes:.2g} quadrature nodes (limit "
                                           f"{MAX_PARTICLES * 4:.0e}): lower quadrature or "
                                           "coarsen h")
     has_u = "u" in fld or fld["kind"] in FIELD_KINDS[1:]
     has_v = "v" in fld or fld["kind"] == "stokes"
-    ops = _operators(_get(study, "operators", list, "study"), has_u, has_v)
-    treatments = _get(study, "treatments", list, "study")
+    ops = _operators(get(study, "operators", list, "study"), has_u, has_v)
+    treatments = get(study, "treatments", list, "study")
     _distinct(treatments, "study.treatments")
     periodic_all = all(domain.get("periodic", [False]))
     for i, t in enumerate(treatments):
         if not isinstance(t, str):
-            _fail(f"study.treatments[{i}]", f"expected a treatment name, got {t!r}")
+            fail(f"study.treatments[{i}]", f"expected a treatment name, got {t!r}")
         if t not in boundary.TREATMENTS:
-            _fail(f"study.treatments[{i}]",
+            fail(f"study.treatments[{i}]",
                   f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")
         why = boundary.refusal(boundary.TREATMENTS[t], domain["kind"], dim,
                                [operators.OPERATORS[k] for k in ops],
                                "continuous" in formulations)
         if why:
-            _fail(f"study.treatments[{i}]", f"'{t}' {why}")
+            fail(f"study.treatments[{i}]", f"'{t}' {why}")
         if boundary.TREATMENTS[t].needs_walls == periodic_all:
-            _fail(f"study.treatments[{i}]",
+            fail(f"study.treatments[{i}]",
                   f"'{t}' needs a domain with walls" if periodic_all else
                   f"'{t}' is the free-space control: it needs a fully periodic domain")
     if not ops or not treatments:
-        _fail("study", "name at least one operator and one treatment")
+        fail("study", "name at least one operator and one treatment")
     _check_mps_reach(ops, kernels, levels, mps_re)
-    two_scale = _get(study, "two_scale", bool, "study", False)
+    two_scale = get(study, "two_scale", bool, "study", False)
     if two_scale and (not box or periodic_all or "discrete" not in formulations
                       or path == "fixed-h"):
-        _fail("study.two_scale", "the two-scale map needs an interval, rectangle or box with a "
+        fail("study.two_scale", "the two-scale map needs an interval, rectangle or box with a "
                                  "wall, the discrete level, and a path that refines h")
-    stability = _stability(_get(study, "stability", list, "study", []))
-    heat = _heat(_get(study, "heat", dict, "study", None), stability, domain, dim,
+    stability = _stability(get(study, "stability", list, "study", []))
+    heat = _heat(get(study, "heat", dict, "study", None), stability, domain, dim,
                  fld["boundary"])
     return Scene(name=name, dim=dim, domain=domain, field=fld, kernels=tuple(kernels),
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(formulations),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
                  two_scale=two_scale, stability=stability, heat=heat, mps_re=mps_re,
-                 description=_get(data, "description", str, "", ""),
+                 description=get(data, "description", str, "", ""),
                  source=_portable(data, domain))
 
 

@@ -28,7 +28,7 @@ import sys
 from dataclasses import dataclass
 from typing import Callable
 
-from .. import plugins
+from .. import domains, plugins
 from ..operators import Block, Wall
 from . import values as _values
 from .conditions import Conditions
@@ -117,22 +117,23 @@ def get_treatment(name: str) -> Treatment:
 def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool) -> str | None:
     """Why ``t`` cannot run on a domain of ``kind`` in ``dim`` dimensions with the operator
     ``forms`` (and the continuous level, ``continuous``), or None."""
-    box = kind in ("interval", "rectangle", "box")
-    if t.ghosts and kind == "mesh":
-        return "builds sources outside the walls: it needs a domain whose walls are known " \
-               "(interval, rectangle, box, disc, ball, annulus, lshape), not a mesh"
+    box, known = kind in domains.BOX_KINDS, domains.get_domain(kind).known_walls
+    if t.ghosts and not known:
+        walled = ", ".join(k for k, d in domains.DOMAINS.items() if d.known_walls)
+        return f"builds sources outside the walls: it needs a domain whose walls are known " \
+               f"({walled}), not a {kind}"
     if t.ghosts and not box and dim == 3:
         return "mirror images and dummy layers are built for boxes, and for 2-D curved and " \
                "polygonal walls"
     if ("wall" in t.sources or t.renormalise == "analytic") and dim == 3:
         return "the boundary quadrature and the exact gamma are built in 1-D and 2-D"
-    if "wall" in t.sources and kind == "mesh":
+    if "wall" in t.sources and not known:
         return "the boundary quadrature needs walls that are flat faces, polygon edges or circles"
     if t.renormalise:
         moot = [f"{f.operator}/{f.variant}" for f in forms if not f.renormalisable]
         if moot:
             return f"divides the kernel by gamma, which {', '.join(moot)} does not use"
-    if t.renormalise == "analytic" and kind == "mesh":
+    if t.renormalise == "analytic" and not known:
         return "the exact gamma needs walls that are flat faces, polygon edges or circles"
     return None
 
