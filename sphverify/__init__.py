@@ -18,7 +18,7 @@ __version__ = "0.1.0"
 _PUBLIC = {"Kernel": "kernels", "register_kernel": "kernels",
            "Treatment": "boundary", "register_treatment": "boundary",
            "OperatorForm": "operators", "register_operator": "operators",
-           "DomainKind": "domains", "Key": "domains", "register_domain": "domains",
+           "DomainKind": "domains", "DomainKey": "domains", "register_domain": "domains",
            "Scene": "scene", "SceneError": "scene", "load_scene": "scene",
            "scene_from_dict": "scene", "Study": "study", "run": "study",
            "write_report": "report", "gate": "gate"}

@@ -249,8 +249,11 @@ def _cache(clear: bool) -> int:
 
 
 def _list() -> int:
-    from . import boundary, kernels, operators
+    from . import boundary, domains, kernels, operators
 
+    print("domains (kind, dimension):")
+    for d in domains.DOMAINS.values():
+        print(f"  {d.name:14s} {d.dim or 'any':>3}  {d.description}")
     print("kernels:")
     for k in sorted(kernels.KERNELS.values(), key=lambda k: k.name):
         print(f"  {k.name:14s} support {k.radius_scale:g}h, C{k.smoothness}: {k.formula}")

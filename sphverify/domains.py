@@ -3,9 +3,10 @@
 A :class:`DomainKind` says everything the package needs of one kind of domain:
 
 * ``name`` (the scene's ``kind``), ``dim`` (None: any, as a mesh file's), ``description``;
-* ``keys``: the table's other keys, each a :class:`Key` of one of :data:`TYPES`, required unless
-  it has a default; ``finish(table)``: what the keys do not say alone (a cross-check, or the form
-  the geometry takes, as a box's ``bounds`` -> ``lo``/``hi``); a failure is :func:`tables.fail`;
+* ``keys``: the table's other keys, each a :class:`DomainKey` of one of :data:`TYPES`, required
+  unless it has a default; ``finish(table)``: what the keys do not say alone (a cross-check, or
+  the form the geometry takes, as a box's ``bounds`` -> ``lo``/``hi``); a failure is
+  :func:`tables.fail`;
 * ``build(table)`` -> the geometry object (below) of the validated table;
 * ``walls(table)`` -> the wall names a per-wall condition table may use (default ``["wall"]``);
 * ``mesh(table)`` -> the domain as ``fem.ReferenceProblem`` takes it (one of ``fem.DOMAINS``:
@@ -49,7 +50,7 @@ from . import plugins
 from .geometry import LSHAPE, Annulus, Ball, Box, MeshDomain
 from .tables import check_keys, fail, floats, get, positive
 
-__all__ = ["Key", "DomainKind", "TYPES", "BOX_KINDS", "DOMAINS", "register_domain",
+__all__ = ["DomainKey", "DomainKind", "TYPES", "BOX_KINDS", "DOMAINS", "register_domain",
            "get_domain", "validate"]
 
 TYPES = ("number", "positive", "integer", "boolean", "string", "point", "numbers", "bounds",
@@ -58,7 +59,7 @@ BOX_KINDS = ("interval", "rectangle", "box")    # the axis-aligned boxes: lattic
 
 
 @dataclass(frozen=True)
-class Key:
+class DomainKey:
     """One key of a ``[domain]`` table: its type, one of :data:`TYPES` -- a finite ``number``, a
     ``positive`` one, an ``integer``, a ``boolean``, a ``string``, a ``point`` (dim numbers), a
     list of ``numbers``, ``bounds`` (dim [lo, hi] pairs, lo < hi; one pair in 1-D),
@@ -98,7 +99,7 @@ class DomainKind:
     name: str
     dim: int | None
     build: Callable[[dict], Any]
-    keys: Mapping[str, Key] = field(default_factory=dict)
+    keys: Mapping[str, DomainKey] = field(default_factory=dict)
     finish: Callable[[dict], dict] = _as_is
     walls: Callable[[dict], list[str]] = _one_wall
     mesh: Callable[[dict], dict | None] = _no_mesh
@@ -128,7 +129,7 @@ def get_domain(name: str) -> DomainKind:
         raise KeyError(f"unknown domain kind '{name}' (valid: {', '.join(DOMAINS)})") from None
 
 
-def _value(t: dict, name: str, key: Key, dim: int, base: Path, kind: str):
+def _value(t: dict, name: str, key: DomainKey, dim: int, base: Path, kind: str):
     """The validated value of ``t[name]`` (``key.default`` when absent and optional)."""
     path = f"domain.{name}"
     if name not in t:
@@ -221,7 +222,7 @@ def _mesh_domain(t: dict):
 for _name, _dim in zip(BOX_KINDS, (1, 2, 3)):
     register_domain(DomainKind(
         _name, _dim, lambda t: Box(tuple(t["lo"]), tuple(t["hi"]), tuple(t["periodic"])),
-        keys={"bounds": Key("bounds"), "periodic": Key("booleans", False)},
+        keys={"bounds": DomainKey("bounds"), "periodic": DomainKey("booleans", False)},
         finish=_box_finish, walls=_box_walls, mesh=_box_mesh,
         widths=lambda t, lo, hi: [(f"domain.bounds[{k}]", b - a)
                                   for k, (a, b) in enumerate(zip(lo, hi))],
@@ -229,12 +230,13 @@ for _name, _dim in zip(BOX_KINDS, (1, 2, 3)):
 for _name, _dim in (("disc", 2), ("ball", 3)):
     register_domain(DomainKind(
         _name, _dim, lambda t: Ball(tuple(t["center"]), t["radius"]),
-        keys={"center": Key("point"), "radius": Key("positive")}, mesh=dict,
+        keys={"center": DomainKey("point"), "radius": DomainKey("positive")}, mesh=dict,
         widths=lambda t, lo, hi: [("domain.radius", 2.0 * t["radius"])],
         known_walls=True, description=f"|x - center| <= radius in {_dim}-D: one curved wall"))
 register_domain(DomainKind(
     "annulus", 2, lambda t: Annulus(tuple(t["center"]), t["inner"], t["outer"]),
-    keys={"center": Key("numbers"), "inner": Key("positive"), "outer": Key("positive")},
+    keys={"center": DomainKey("numbers"), "inner": DomainKey("positive"),
+          "outer": DomainKey("positive")},
     finish=_annulus_finish, walls=lambda t: ["inner", "outer"], mesh=dict,
     widths=lambda t, lo, hi: [("domain.outer - domain.inner", t["outer"] - t["inner"])],
     known_walls=True, description="inner <= |x - center| <= outer: walls 'inner', 'outer'"))
@@ -243,7 +245,7 @@ register_domain(DomainKind(
     widths=lambda t, lo, hi: [("domain (the L-shape's arms)", 1.0)],   # unit-wide arms
     known_walls=True, description="the L-shape [-1, 1]^2 less [0, 1] x [-1, 0]: edges e0..e5"))
 register_domain(DomainKind(
-    "mesh", None, _mesh_domain, keys={"file": Key("file")}, mesh=dict,
+    "mesh", None, _mesh_domain, keys={"file": DomainKey("file")}, mesh=dict,
     widths=lambda t, lo, hi: [(f"domain.file (axis {k} of its bounding box)", b - a)
                               for k, (a, b) in enumerate(zip(lo, hi))],
     description="a simplex mesh file (meshio), relative to the scene file"))
