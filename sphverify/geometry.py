@@ -16,6 +16,9 @@ with the density of the particles they mirror. ``mirrors`` gives a domain's wall
 polygon its convex corners (the pairs of edges whose double reflection fills the corner's
 quadrant) and the owner rule that splits the region outside a re-entrant corner between its two
 edges (``owner``: the nearest boundary segment).
+
+The scene's ``[domain] kind`` names one of these through the registry of :mod:`sphverify.domains`
+(``make_domain``), where a new kind, a plugin's too, is added.
 """
 
 from __future__ import annotations

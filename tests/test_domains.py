@@ -20,7 +20,8 @@ from sphverify.study import TIMINGS
 ROOT = Path(__file__).resolve().parent.parent
 
 PLUGIN = '''"""A test plugin: the square |local x|, |local y| <= half about center, turned by angle
-degrees; nothing but the interface truncation and Shepard need (no mesh, no mirrors)."""
+degrees: the interface truncation and Shepard need (no mirrors), and a mesh when it is not
+turned (a rectangle)."""
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +65,8 @@ sv.register_domain(sv.DomainKind(
     keys={"center": sv.DomainKey("point"), "half": sv.DomainKey("positive"),
           "angle": sv.DomainKey("number", 0.0)},
     widths=lambda t, lo, hi: [("domain.half (twice)", 2.0 * t["half"])],
+    mesh=lambda t: None if t["angle"] % 90 else {
+        "kind": "rectangle", "bounds": [[c - t["half"], c + t["half"]] for c in t["center"]]},
     description="a square turned by angle degrees (test plugin)"))
 '''
 
@@ -145,6 +148,24 @@ def test_shepard_interpolation_of_a_constant_is_exact_on_a_plugin_domain(plugin_
     assert len(rows) == 3
     assert (rows.err_linf_band <= 1e-13 * 2.5).all()
     assert (rows.err_linf_interior <= 1e-13 * 2.5).all()
+
+
+def test_a_plugin_domain_with_a_mesh_takes_a_fem_field(plugin_dir, tmp_path):
+    """Not turned, the square gives its mesh (a rectangle): the Poisson reference of an exact
+    solution measures the same errors as the analytic field, within the reference's error."""
+    plugins.load(["svtest_tilted"])
+    analytic = _scene().replace("angle = 30.0", "angle = 90.0")
+    (tmp_path / "analytic.toml").write_text(analytic)
+    (tmp_path / "fem.toml").write_text(analytic.replace('kind = "analytic"\nu = ',
+                                                        'kind = "poisson"\nexact = '))
+    rows = [sv.run(sv.load_scene(tmp_path / f)).results.query("role == 'main'")
+            for f in ("analytic.toml", "fem.toml")]
+    assert len(rows[1]) == 2 * 2 * 3
+    for region in ("band", "interior"):
+        gap = np.abs(rows[1][f"err_linf_{region}"].to_numpy()
+                     - rows[0][f"err_linf_{region}"].to_numpy())
+        assert (gap <= rows[1][f"ref_err_{region}"].to_numpy() + 1e-12).all()
+        assert (rows[1][f"ref_err_{region}"] < 1e-6).all()
 
 
 def test_the_command_line_loads_a_plugin_domain_for_itself_and_its_workers(plugin_dir,
