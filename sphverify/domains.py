@@ -48,14 +48,16 @@ from typing import Any
 
 from . import plugins
 from .geometry import LSHAPE, Annulus, Ball, Box, MeshDomain
+from .paths import one_line
 from .tables import check_keys, fail, floats, get, positive
 
-__all__ = ["DomainKey", "DomainKind", "TYPES", "BOX_KINDS", "DOMAINS", "register_domain",
-           "get_domain", "validate"]
+__all__ = ["DomainKey", "DomainKind", "TYPES", "BOX_KINDS", "DOMAINS", "INTERFACE",
+           "register_domain", "get_domain", "validate", "checked_build"]
 
 TYPES = ("number", "positive", "integer", "boolean", "string", "point", "numbers", "bounds",
          "booleans", "file")
 BOX_KINDS = ("interval", "rectangle", "box")    # the axis-aligned boxes: lattices, quadrature
+INTERFACE = ("dim", "lo", "hi", "periodic", "contains", "wall_distance")   # of every geometry
 
 
 @dataclass(frozen=True)
@@ -188,6 +190,25 @@ def validate(t: dict, dim: int, base: Path) -> dict:
     check_keys(t, {"kind", *kind.keys}, "domain")
     values = {k: _value(t, k, key, dim, base, name) for k, key in kind.keys.items()}
     return kind.finish({"kind": name, **values})
+
+
+def checked_build(t: dict, dim: int):
+    """The geometry of a validated table, built as the study builds it; a ``build`` that fails,
+    or gives an object without the :data:`INTERFACE` or of another dimension, is one line."""
+    name = t["kind"]
+    try:
+        geo = get_domain(name).build(t)
+    except Exception as e:  # noqa: BLE001 -- a plugin's build may fail any way: one line
+        fail("domain", f"the '{name}' domain cannot be built ({type(e).__name__}: "
+                       f"{one_line(e, 200)})")
+    missing = [a for a in INTERFACE if not hasattr(geo, a)]
+    if missing:
+        fail("domain.kind", f"the '{name}' geometry has no {', '.join(missing)} (the geometry "
+                            "interface: sphverify.domains)")
+    if geo.dim != dim or len(geo.lo) != dim or len(geo.hi) != dim or len(geo.periodic) != dim:
+        fail("domain.kind", f"the '{name}' geometry is not {dim}-D (dim {geo.dim!r}, bounding "
+                            f"box {tuple(geo.lo)!r} - {tuple(geo.hi)!r})")
+    return geo
 
 
 # --- the built-in kinds ---------------------------------------------------------------------

@@ -144,7 +144,7 @@ def _conditions(t: dict, domain: dict, dim: int) -> dict:
         ab = floats(get(t, "robin_coefficients", list, "field"), "field.robin_coefficients")
         if len(ab) != 2 or ab[1] == 0:
             fail("field.robin_coefficients",
-                  f"expected [a, b] with b != 0 (a u + b du/dn = g), got {ab!r}")
+                 f"expected [a, b] with b != 0 (a u + b du/dn = g), got {ab!r}")
         out["robin_coefficients"] = ab
     return out
 
@@ -205,10 +205,11 @@ def _check_periodic(domain: dict, fld: dict, dim: int) -> None:
                                           f"[{lo[k]:g}, {hi[k]:g}] (value or gradient differ)")
 
 
-def _check_extent(domain: dict) -> None:
-    """The domain's bounding box must have finite lengths ([-1e308, 1e308] overflows)."""
+def _check_extent(domain: dict, dim: int) -> None:
+    """The domain's geometry is built (domains.checked_build) and its bounding box must have
+    finite lengths ([-1e308, 1e308] overflows)."""
     if domain["kind"] != "mesh":
-        geo = make_domain(domain)
+        geo = domains.checked_build(domain, dim)
         if not all(math.isfinite(b - a) for a, b in zip(geo.lo, geo.hi)):
             fail("domain", "its extent overflows double precision: use smaller coordinates")
 
@@ -258,13 +259,13 @@ def _check_resolved(domain: dict, levels: list[Level], lattice: str, lo, hi) -> 
             across = round(width / lv.eps) if box else math.floor(width / lv.eps)
             if across < MIN_ACROSS:
                 fail(f"discretization (level {i})",
-                      f"eps = {lv.eps:g} leaves {across} particle(s) across {key} = {width:g} "
-                      f"(at least {MIN_ACROSS}): refine eps or enlarge the domain")
+                     f"eps = {lv.eps:g} leaves {across} particle(s) across {key} = {width:g} "
+                     f"(at least {MIN_ACROSS}): refine eps or enlarge the domain")
         same = (lv.h, _counts(domain, lattice, lv.eps, lo, hi) if box else lv.eps)
         if same in seen:
             fail(f"discretization (level {i})",
-                  f"the same particles as level {seen[same]} (eps = {lv.eps:g} rounds to the "
-                  f"same lattice on this domain): drop one")
+                 f"the same particles as level {seen[same]} (eps = {lv.eps:g} rounds to the "
+                 f"same lattice on this domain): drop one")
         seen[same] = i
 
 
@@ -297,7 +298,7 @@ def _heat(table: dict | None, stability: tuple[str, ...], domain: dict, dim: int
         fail("study.heat", "its FEM reference needs a domain without periodic axes")
     _meshable(domain, "study.heat", "its FEM reference")
     check_keys(table, FEM_KEYS - {"velocity", "exact_velocity", "exact_pressure"},
-                "study.heat")
+               "study.heat")
     try:
         return problem_of(table, domain, dim, boundary_kind).to_dict()
     except (FEMError, FieldError, ValueError, TypeError) as e:
@@ -315,15 +316,15 @@ def _levels(t: dict) -> tuple[list[Level], str]:
     _distinct(h, "discretization.h")
     if paths[0] == "h_over_eps":
         ratio = floats(get(t, "h_over_eps", (int, float), "discretization"),
-                        "discretization.h_over_eps")[0]
+                       "discretization.h_over_eps")[0]
         if ratio <= 0:
             fail("discretization.h_over_eps", f"must be positive, got {ratio:g}")
         levels, path = [Level(v, v / ratio) for v in h], f"h/eps={ratio:g}"
     elif paths[0] == "eps_exponent":
         p = floats(get(t, "eps_exponent", (int, float), "discretization"),
-                    "discretization.eps_exponent")[0]
+                   "discretization.eps_exponent")[0]
         c = floats(get(t, "eps_coefficient", (int, float), "discretization", 1.0),
-                    "discretization.eps_coefficient")[0]
+                   "discretization.eps_coefficient")[0]
         levels, path = [Level(v, c * v**p) for v in h], f"eps={c:g}h^{p:g}"
     else:
         if len(h) != 1:
@@ -340,8 +341,8 @@ def _levels(t: dict) -> tuple[list[Level], str]:
             fail(f"discretization (level {i})", "eps must be positive")
         if lv.h < lv.eps:
             fail(f"discretization (level {i})",
-                  f"h = {lv.h:g} is smaller than the particle spacing eps = {lv.eps:g} allows "
-                  f"(h/eps = {lv.h / lv.eps:.3g} < 1)")
+                 f"h = {lv.h:g} is smaller than the particle spacing eps = {lv.eps:g} allows "
+                 f"(h/eps = {lv.h / lv.eps:.3g} < 1)")
     return levels, path
 
 
@@ -360,7 +361,7 @@ def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
             valid = [f.variant for f in forms]
             if variant not in valid:
                 fail(f"study.operators[{i}]",
-                      f"unknown variant '{variant}' of {op} (valid: {', '.join(valid)})")
+                     f"unknown variant '{variant}' of {op} (valid: {', '.join(valid)})")
             forms = [f for f in forms if f.variant == variant]
         else:
             forms = [f for f in forms if f.by_family]
@@ -387,8 +388,8 @@ def _check_mps_reach(ops, kernels, levels, mps_re) -> None:
         for k in kernels:
             if KERNELS[k].support(lv.h) < max(mps_re) * lv.eps * (1.0 + 1e-9):
                 fail(f"discretization (level {i})",
-                      f"{mps[0]} needs the support of {k} ({KERNELS[k].support(lv.h):g}) to "
-                      f"reach re = {max(mps_re):g} eps = {max(mps_re) * lv.eps:g}: raise h/eps")
+                     f"{mps[0]} needs the support of {k} ({KERNELS[k].support(lv.h):g}) to "
+                     f"reach re = {max(mps_re):g} eps = {max(mps_re) * lv.eps:g}: raise h/eps")
 
 
 def _mesh_bounds(domain: dict, dim: int):
@@ -417,7 +418,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     (entry points, :mod:`sphverify.plugins`) are loaded first, so their names are known."""
     plugins.load_entry_points()
     check_keys(data, {"name", "dim", "description", "domain", "field", "discretization",
-                       "study"}, "")
+                      "study"}, "")
     name = get(data, "name", str, "")
     if not is_name(name):
         fail("name", f"{one_line(repr(name), 60)} is not a usable name: letters, digits and "
@@ -427,15 +428,15 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         get(data, section, dict, "")
     base = Path(origin).parent if origin != "<scene>" else Path.cwd()
     domain = domains.validate(data["domain"], dim, base)
-    _check_extent(domain)
+    _check_extent(domain, dim)
     fld = _field(data["field"], dim, domain)
     _probe_finite(domain, fld, dim)
     _check_periodic(domain, fld, dim)
     disc = data["discretization"]
     check_keys(disc, {"kernels", "h", "h_over_eps", "eps_exponent", "eps_coefficient", "eps",
-                       "lattice", "jitter", "seed", "mps_re"}, "discretization")
+                      "lattice", "jitter", "seed", "mps_re"}, "discretization")
     mps_re = tuple(floats(get(disc, "mps_re", list, "discretization", [2.1, 3.1]),
-                           "discretization.mps_re"))
+                          "discretization.mps_re"))
     if len(mps_re) != 2 or min(mps_re) <= 0:
         fail("discretization.mps_re", "expected two positive radii in units of the spacing "
                                        f"(gradient-divergence, Laplacian), got {list(mps_re)!r}")
@@ -445,7 +446,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
             fail(f"discretization.kernels[{i}]", f"expected a kernel name, got {k!r}")
         if k not in KERNELS:
             fail(f"discretization.kernels[{i}]",
-                  f"unknown kernel '{k}' (valid: {', '.join(sorted(KERNELS))})")
+                 f"unknown kernel '{k}' (valid: {', '.join(sorted(KERNELS))})")
     if not kernels:
         fail("discretization.kernels", "name at least one kernel")
     _distinct(kernels, "discretization.kernels")
@@ -454,7 +455,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     if lattice == "hexagonal" and dim != 2:
         fail("discretization.lattice", "the hexagonal lattice is 2-D only")
     jitter = float(get(disc, "jitter", (int, float), "discretization",
-                        0.25 if lattice == "jittered" else 0.0))
+                       0.25 if lattice == "jittered" else 0.0))
     if not 0.0 <= jitter < 0.5 or (jitter and lattice != "jittered"):
         fail("discretization.jitter", "a fraction of eps in [0, 0.5), with lattice = 'jittered'")
     seed = get(disc, "seed", int, "discretization", 0)
@@ -478,12 +479,12 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         n = volume / lv.eps**dim
         if n > MAX_PARTICLES:
             fail(f"discretization (level {i})",
-                  f"h = {lv.h:g}, eps = {lv.eps:g} needs ~{n:.2g} particles "
-                  f"(limit {MAX_PARTICLES:.0e}); coarsen it")
+                 f"h = {lv.h:g}, eps = {lv.eps:g} needs ~{n:.2g} particles "
+                 f"(limit {MAX_PARTICLES:.0e}); coarsen it")
     _check_resolved(domain, levels, lattice, lo, hi)
     study = data["study"]
     check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
-                        "stability", "heat"}, "study")
+                       "stability", "heat"}, "study")
     formulations = get(study, "levels", list, "study", ["discrete"])
     for i, lv in enumerate(formulations):
         if lv not in ("discrete", "continuous"):
@@ -516,7 +517,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
             fail(f"study.treatments[{i}]", f"expected a treatment name, got {t!r}")
         if t not in boundary.TREATMENTS:
             fail(f"study.treatments[{i}]",
-                  f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")
+                 f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")
         why = boundary.refusal(boundary.TREATMENTS[t], domain["kind"], dim,
                                [operators.OPERATORS[k] for k in ops],
                                "continuous" in formulations)
@@ -524,8 +525,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
             fail(f"study.treatments[{i}]", f"'{t}' {why}")
         if boundary.TREATMENTS[t].needs_walls == periodic_all:
             fail(f"study.treatments[{i}]",
-                  f"'{t}' needs a domain with walls" if periodic_all else
-                  f"'{t}' is the free-space control: it needs a fully periodic domain")
+                 f"'{t}' needs a domain with walls" if periodic_all else
+                 f"'{t}' is the free-space control: it needs a fully periodic domain")
     if not ops or not treatments:
         fail("study", "name at least one operator and one treatment")
     _check_mps_reach(ops, kernels, levels, mps_re)

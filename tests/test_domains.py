@@ -68,6 +68,22 @@ sv.register_domain(sv.DomainKind(
     mesh=lambda t: None if t["angle"] % 90 else {
         "kind": "rectangle", "bounds": [[c - t["half"], c + t["half"]] for c in t["center"]]},
     description="a square turned by angle degrees (test plugin)"))
+
+
+class NoDistance:
+    dim, lo, hi, periodic = 2, (0.0, 0.0), (1.0, 1.0), (False, False)
+
+    def contains(self, x):
+        return np.ones(len(x), bool)
+
+
+def _refuse(t):
+    raise ValueError("no square today\\nsecond line")
+
+
+sv.register_domain(sv.DomainKind("no-distance", 2, lambda t: NoDistance()))
+sv.register_domain(sv.DomainKind("failing", 2, _refuse))
+sv.register_domain(sv.DomainKind("flat", 2, lambda t: TiltedSquare((0.0,), 0.5, 0.0)))
 '''
 
 SCENE = """
@@ -89,6 +105,7 @@ h_over_eps = 2.0
 operators = ["interpolation/plain", "gradient/corrected"]
 treatments = {treatments}
 """
+_DOMAIN = 'kind = "tilted-square"\ncenter = [0.1, -0.2]\nhalf = 0.5\nangle = 30.0'
 
 
 def _scene(u: str = "exp(0.5*x)*sin(y + 0.3)", treatments=("truncation", "shepard")) -> str:
@@ -201,6 +218,12 @@ def test_the_command_line_loads_a_plugin_domain_for_itself_and_its_workers(plugi
      "domain.turn: unknown key (valid: angle, center, half, kind)"),
     (lambda s: s.replace("half = 0.5", "half = 0.05"),
      "across domain.half (twice) = 0.1"),
+    (lambda s: s.replace(_DOMAIN, 'kind = "no-distance"'),
+     "domain.kind: the 'no-distance' geometry has no wall_distance (the geometry interface"),
+    (lambda s: s.replace(_DOMAIN, 'kind = "failing"'),
+     "domain: the 'failing' domain cannot be built (ValueError: no square today\\nsecond line)"),
+    (lambda s: s.replace(_DOMAIN, 'kind = "flat"'),
+     "domain.kind: the 'flat' geometry is not 2-D (dim 2, bounding box"),
 ])
 def test_what_a_plugin_domain_cannot_give_is_one_line_and_exit_2(plugin_dir, tmp_path, capsys,
                                                                 edit, message):
