@@ -16,6 +16,9 @@ with the density of the particles they mirror. ``mirrors`` gives a domain's wall
 polygon its convex corners (the pairs of edges whose double reflection fills the corner's
 quadrant) and the owner rule that splits the region outside a re-entrant corner between its two
 edges (``owner``: the nearest boundary segment).
+
+The scene's ``[domain] kind`` names one of these through the registry of :mod:`sphverify.domains`
+(``make_domain``), where a new kind, a plugin's too, is added.
 """
 
 from __future__ import annotations
@@ -438,16 +441,8 @@ class MeshDomain:
 
 
 def make_domain(domain: dict):
-    """The geometry object of a scene's validated ``[domain]`` table."""
-    kind = domain["kind"]
-    if kind in ("interval", "rectangle", "box"):
-        return Box(tuple(domain["lo"]), tuple(domain["hi"]), tuple(domain["periodic"]))
-    if kind in ("disc", "ball"):
-        return Ball(tuple(domain["center"]), domain["radius"])
-    if kind == "annulus":
-        return Annulus(tuple(domain["center"]), domain["inner"], domain["outer"])
-    if kind == "lshape":
-        return LSHAPE
-    from .references.fem import build_mesh
+    """The geometry object of a scene's validated ``[domain]`` table (its kind's ``build``:
+    sphverify.domains)."""
+    from .domains import get_domain
 
-    return MeshDomain(build_mesh(domain))
+    return get_domain(domain["kind"]).build(domain)
