@@ -109,6 +109,17 @@ def test_jump_order_reads_a_power_law_and_refuses_a_single_h():
     assert math.isnan(m) and "fewer than two values of h" in how
 
 
+def test_a_fixed_h_path_predicts_nothing_and_says_why():
+    """A fixed-h path (hard/thin-channel, hard/curved-wall) has one h: the prediction is nan
+    with its reason, not an error (it once raised on round(nan))."""
+    mirror_rule = boundary.get_treatment("ghost-antisymmetric")
+    form = operators.get_operator("laplacian", "morris")
+    m, _, out = smoothness.predict(mirror_rule, form, np.full(3, 0.06), np.array([1e-3, 5e-4,
+                                   2e-4]), np.full(3, np.nan), np.ones(3))
+    assert math.isnan(m) and math.isnan(out["linf"][0])
+    assert "fewer than two values of h" in out["linf"][1]
+
+
 @pytest.fixture(scope="module")
 def catalogue_orders():
     """(results, orders) of the catalogue-1d scene (its domain, field, operators and

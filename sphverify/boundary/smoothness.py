@@ -137,8 +137,8 @@ def jump_order(h, dev, scale, window: int = 3) -> tuple[float, str]:
 
 
 def _settled(m: float) -> float:
-    """m rounded to an integer when within SETTLED of one (inf kept), else nan."""
-    if math.isinf(m):
+    """m rounded to an integer when within SETTLED of one (inf and nan kept), else nan."""
+    if not math.isfinite(m):
         return m
     r = round(m)
     return float(r) if abs(m - r) <= SETTLED else math.nan
