@@ -190,10 +190,11 @@ def floor_estimate(h, err) -> float:
     the error itself, Roache 1998 ch. 5, on a non-constant ratio as in Celik et al. 2008), then
     C = (E_b - E_c) / (h_b^q - h_c^q) and F = E_c - C h_c^q. A pure power law gives F = 0; an
     error falling onto (C > 0) or rising onto (C < 0) a plateau gives its level F. Returns nan
-    unless the three errors move the same way with shrinking steps (no q > 0 fits otherwise).
+    unless the three errors move the same way with shrinking steps (no q > 0 fits otherwise)
+    and the three steps are distinct and positive.
     """
     (ha, hb, hc), (ea, eb, ec) = np.asarray(h[-3:], float), np.asarray(err[-3:], float)
-    if not (ea - eb) * (eb - ec) > 0:
+    if not (ea - eb) * (eb - ec) > 0 or len({ha, hb, hc}) < 3 or min(ha, hb, hc) <= 0:
         return math.nan
     rho = (ea - eb) / (eb - ec)
 
@@ -201,7 +202,9 @@ def floor_estimate(h, err) -> float:
         return (ha**q - hb**q) / (hb**q - hc**q) - rho
 
     q_small, q_large = 1e-9, 60.0
-    if gap(q_small) >= 0 or gap(q_large) <= 0:
+    with np.errstate(all="ignore"):
+        low, high = gap(q_small), gap(q_large)
+    if not (np.isfinite(low) and np.isfinite(high)) or low >= 0 or high <= 0:
         return math.nan
     q = brentq(gap, q_small, q_large, xtol=1e-12)
     c = (eb - ec) / (hb**q - hc**q)

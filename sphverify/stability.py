@@ -306,7 +306,8 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
         return pd.DataFrame(out)
     runs = dict(iter(heat_rows.groupby(list(CASE)))) if len(heat_rows) else {}
     for key, g in stab.groupby(list(CASE), sort=True):
-        g = g.sort_values("h", ascending=False)
+        x = "eps" if dict(zip(CASE, key))["path"] == "fixed-h" else "h"   # what is refined
+        g = g.sort_values(x, ascending=False)
         finest = g.iloc[-1]
         row = dict(zip(CASE, key)) | {
             "max_real": finest.get("max_real", math.nan),
@@ -316,10 +317,10 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
         if len(h):
             row["unstable_runs"] = ", ".join(
                 sc for sc, d in h.groupby("scheme", sort=False) if d.unstable.any()) or "none"
-        cn = h[h.scheme == "crank-nicolson"].sort_values("h", ascending=False)
+        cn = h[h.scheme == "crank-nicolson"].sort_values(x, ascending=False)
         if len(cn):
             row["err_T"] = float(cn.err_T_all.iloc[-1])
-            fit = analysis.classify(cn.h, cn.err_T_all, ref_err=cn.ref_err_T_all, rules=rules)
+            fit = analysis.classify(cn[x], cn.err_T_all, ref_err=cn.ref_err_T_all, rules=rules)
             row["order_T"], row["evidence"] = fit.order, fit.verdict
         if (g.status != "ok").any():
             verdict = "failed"

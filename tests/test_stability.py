@@ -265,3 +265,18 @@ def test_spectra_and_heat_runs_on_the_process_pool_equal_serial(make_scene_dict)
         assert len(a) and list(a.columns) == list(b.columns)
         timed = [c for c in a.columns if c.endswith("seconds")]
         pd.testing.assert_frame_equal(a.drop(columns=timed), b.drop(columns=timed))
+
+
+def test_a_fixed_h_path_is_judged_over_eps():
+    """hard/thin-channel and hard/curved-wall refine eps at one h: the heat error's sequence is
+    taken over eps (once, over the equal h, it crashed the report)."""
+    case = {"scene": "s", "kernel": "wendland-c4", "operator": "laplacian", "variant": "morris",
+            "treatment": "shepard", "level": "discrete", "path": "fixed-h", "h": 0.06}
+    eps = [0.02, 0.01, 0.005]
+    spec = pd.DataFrame([case | {"eps": e, "status": "ok", "n_right": 0, "max_real": -1.0,
+                                 "dt_max_h2": 0.1, "n_null": 0, "converged": True} for e in eps])
+    err = [0.3 + 2.0 * e**2 for e in eps]             # the continuous operator's error at this h
+    runs = pd.DataFrame([case | {"eps": e, "scheme": "crank-nicolson", "unstable": False,
+                                 "err_T_all": x, "ref_err_T_all": 1e-9} for e, x in zip(eps, err)])
+    v = stability.verdicts(spec, runs).iloc[0]
+    assert v.verdict == "inconsistent" and v.err_T == pytest.approx(err[-1])

@@ -260,3 +260,13 @@ def test_the_truncated_gaussians_interior_floor_is_inconsistent_not_consistent()
     x = np.linspace(3 * 0.01, 1 - 3 * 0.01, 2001)[:, None]
     du = np.abs(AnalyticField.from_text(d["field"]["u"], 1).gradient(x)[:, 0, 0]).max()
     assert row.floor == pytest.approx(4.178e-4 * du, rel=0.1)
+
+
+def test_floor_estimate_needs_three_distinct_steps():
+    """Three levels at one h (a fixed-h path's heat runs, once passed by h) have no floor to
+    extrapolate to: nan, not a solver error."""
+    from sphverify.analysis import floor_estimate
+
+    assert np.isnan(floor_estimate([0.06, 0.06, 0.06], [3e-2, 2e-2, 1.5e-2]))
+    assert floor_estimate([0.04, 0.02, 0.01], [1e-3 + 0.5 * 0.04**2, 1e-3 + 0.5 * 0.02**2,
+                                              1e-3 + 0.5 * 0.01**2]) == pytest.approx(1e-3)
