@@ -313,7 +313,7 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
             "max_real": finest.get("max_real", math.nan),
             "dt_max_h2": finest.get("dt_max_h2", math.nan),
             "n_null": finest.get("n_null", math.nan), "n_levels": len(g)}
-        h = runs.get(key, pd.DataFrame(columns=["scheme", "h", "unstable"]))
+        h = runs.get(key, pd.DataFrame(columns=["scheme", "h", "eps", "unstable"]))
         if len(h):
             row["unstable_runs"] = ", ".join(
                 sc for sc, d in h.groupby("scheme", sort=False) if d.unstable.any()) or "none"

@@ -280,3 +280,4 @@ def test_a_fixed_h_path_is_judged_over_eps():
                                  "err_T_all": x, "ref_err_T_all": 1e-9} for e, x in zip(eps, err)])
     v = stability.verdicts(spec, runs).iloc[0]
     assert v.verdict == "inconsistent" and v.err_T == pytest.approx(err[-1])
+    assert stability.verdicts(spec, runs.iloc[:0]).verdict.tolist() == ["stable"]  # no runs
