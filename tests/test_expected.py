@@ -267,3 +267,47 @@ def test_stokes_manufactured_cleary_floor():
     lo = 2 * 0.0375
     assert _floor("stokes-manufactured", "laplacian") == pytest.approx(
         _cleary_floor(a, b, hess, lo, 1 - lo), rel=1e-3)
+
+
+def _morris_lattice_defects(kernel: str, ratio: float) -> tuple[float, float]:
+    """(delta2, delta0) of the 2-D cartesian lattice at h/eps = ratio (theory §3.4): the Morris
+    Laplacian of a quadratic is (1 + delta2) lap u, delta2 = sum_j V_j (-W'/r) x_j^2 - 1, and
+    Shepard's gamma is 1 + delta0, delta0 = sum_j V_j W_j - 1 (h = 1)."""
+    k = get_kernel(kernel)
+    eps = 1.0 / ratio
+    m = np.arange(-int(np.ceil(k.radius_scale * ratio)), int(np.ceil(k.radius_scale * ratio)) + 1)
+    x, y = (a.ravel() * eps for a in np.meshgrid(m, m, indexing="ij"))
+    r = np.hypot(x, y)
+    on = (r > 0) & (r < k.radius_scale)
+    delta2 = float(np.sum(eps**2 * -k.derivative(r[on], 1.0, 2) / r[on] * x[on]**2)) - 1.0
+    delta0 = float(np.sum(eps**2 * k.value(r[r < k.radius_scale], 1.0, 2))) - 1.0
+    return delta2, delta0
+
+
+def _hard_floor(scene: str, treatment: str) -> float:
+    hits = [e for e in ENTRIES if e["scene"] == scene and "floor" in e
+            and treatment in ([e["treatment"]] if isinstance(e["treatment"], str)
+                              else e["treatment"])]
+    assert len(hits) == 1
+    return hits[0]["floor"]
+
+
+@pytest.mark.parametrize("scene, ratio, h", [("hard-few-neighbours", 1.1, 0.0125),
+                                             ("hard-mixed-walls", 2.0, 0.025)])
+def test_hard_case_morris_floors(scene, ratio, h):
+    """The unit square's interior at the finest h (one support radius, 2h, from the walls),
+    particles at the cell centres: floor |delta2| max|lap u| (Shepard: with 1/(1 + delta0))."""
+    delta2, delta0 = _morris_lattice_defects("wendland-c4", ratio)
+    n = round(ratio / h)
+    c = (np.arange(n) + 0.5) / n
+    x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
+    inner = np.minimum.reduce([x, 1 - x, y, 1 - y]) >= 2 * h
+    lap = np.abs(0.97 * np.exp(0.9 * x + 0.4 * y) - 5 * np.sin(2 * x - y + 0.3))[inner].max()
+    assert _hard_floor(scene, "truncation") == pytest.approx(abs(delta2) * lap, rel=1e-4)
+    shepard = abs((1 + delta2) / (1 + delta0) - 1) * lap
+    assert _hard_floor(scene, "shepard") == pytest.approx(shepard, rel=1e-4)
+
+
+def test_reentrant_corner_floor_in_its_rationale():
+    delta2, _ = _morris_lattice_defects("wendland-c4", 2.5)
+    assert delta2 == pytest.approx(-2.976e-4, rel=1e-3)
