@@ -336,7 +336,7 @@ def _parser() -> _Parser:
     p_run.add_argument("--vtu", action="store_true",
                        help="also write DIR/vtu/*.vtu: particles with operator values and errors")
     parser.add_argument("--suite", default="default",
-                        help="the suite of the scene library to run: default, full")
+                        help="the suite of the scene library to run: default, hard, full")
     parser.set_defaults(vtu=False)
     for p in (p_run, parser):
         p.add_argument("--executor", default="processes", choices=executors.KINDS,

@@ -301,14 +301,18 @@ def coverage(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> 
 
 def expected_cases(scenes) -> pd.DataFrame:
     """Every case the scenes define: scene x kernel x level x operator x treatment x region x
-    norm (no band on a domain without walls), as a frame of :data:`CASE_KEYS`."""
+    norm (no band on a domain without walls, no interior where no level has a particle one
+    support radius from every wall: study.has_interior), as a frame of :data:`CASE_KEYS`."""
     from .geometry import make_domain
+    from .study import has_interior
 
     rows = []
     for sc in scenes:
         walls = not all(getattr(make_domain(sc.domain), "periodic", (False,)))
-        regions = ("band", "interior", "all") if walls else ("interior", "all")
         for k in sc.kernels:
+            regions = ("band", "interior", "all") if walls else ("interior", "all")
+            if walls and not has_interior(sc, k):
+                regions = ("band", "all")
             for lv in sc.formulations:
                 for op, var in sc.operators:
                     for t in sc.treatments:

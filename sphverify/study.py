@@ -83,6 +83,20 @@ def tasks(scene: Scene, vtu: str | None = None) -> list[dict]:
 Setup = boundary.Context     # what a level shares between treatments and operators
 
 
+def has_interior(scene: Scene, kernel_name: str) -> bool:
+    """Whether some level of ``scene`` has a particle at least one support radius from every
+    wall -- an interior region (the complement of :func:`prepare`'s band). A channel thinner
+    than two supports, or a disc of radius below one, has none: its cases have no interior
+    rows."""
+    domain = make_domain(scene.domain)
+    kernel = get_kernel(kernel_name)
+    for level in sorted(scene.levels, key=lambda lv: lv.h):     # the smallest support first
+        parts = fill(domain, level.eps, scene.lattice, scene.jitter, scene.seed)
+        if (domain.wall_distance(parts.x) >= kernel.support(level.h)).any():
+            return True
+    return False
+
+
 def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
             gauss: int | None = None, quad: int | None = None,
             band_only: bool = False) -> Setup:

@@ -160,3 +160,19 @@ def test_predicted_column_filled_from_expectations(baseline):
                & (out.region == "band") & (out.norm == "linf")]
     assert diff.predicted.tolist() == [0.0]
     assert out.loc[out.region == "all", "predicted"].isna().all()
+
+
+def test_a_domain_without_an_interior_expects_no_interior_rows():
+    """hard/thin-channel (0.1 wide, support 0.12) has no particle one support from both walls:
+    its cases have band and all rows only, and completeness does not ask for an interior
+    (it once reported every interior row of such a scene missing)."""
+    from sphverify import library, study
+    from sphverify.gate import expected_cases
+    from sphverify.scene import load_scene
+
+    thin = load_scene(library.scene_file("hard/thin-channel"))
+    square = load_scene(library.scene_file("hard/mixed-walls"))
+    assert not study.has_interior(thin, "wendland-c4")
+    assert study.has_interior(square, "wendland-c4")
+    assert set(expected_cases([thin]).region) == {"band", "all"}
+    assert set(expected_cases([square]).region) == {"band", "interior", "all"}
