@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from cli_scenes import TINY
 
 from sphverify import boundary, budget, paths
 from sphverify.cli import main
@@ -23,23 +24,7 @@ from sphverify.kernels import KERNELS
 
 ROOT = Path(__file__).resolve().parent.parent
 
-GOOD = """
-name = "tiny"
-dim = 1
-[domain]
-kind = "interval"
-bounds = [0.0, 1.0]
-[field]
-kind = "analytic"
-u = "exp(0.9*x) + sin(2*x + 0.3)"
-[discretization]
-kernels = ["wendland-c2"]
-h = [0.08, 0.04, 0.02]
-h_over_eps = 4.0
-[study]
-operators = ["interpolation", "gradient/corrected"]
-treatments = ["truncation", "shepard"]
-"""
+GOOD = TINY
 
 GOOD2 = """
 name = "tiny2"

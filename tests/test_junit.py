@@ -7,26 +7,11 @@ from __future__ import annotations
 from xml.etree import ElementTree as ET
 
 import pytest
+from cli_scenes import TINY
 
 from sphverify.cli import main
 
-SCENE = """
-name = "tiny"
-dim = 1
-[domain]
-kind = "interval"
-bounds = [0.0, 1.0]
-[field]
-kind = "analytic"
-u = "exp(0.9*x) + sin(2*x + 0.3)"
-[discretization]
-kernels = ["wendland-c2"]
-h = [0.08, 0.04, 0.02]
-h_over_eps = 4.0
-[study]
-operators = ["interpolation", "gradient/corrected"]
-treatments = ["truncation", "shepard"]
-"""
+SCENE = TINY
 
 EXPECTED = """
 [[expect]]

@@ -7,28 +7,12 @@ from __future__ import annotations
 
 import io
 
+from cli_scenes import TINY
+
 import sphverify as sv
 from sphverify import progress, summary
 from sphverify.cli import main
 from sphverify.gate import load_expected
-
-TINY = """
-name = "tiny"
-dim = 1
-[domain]
-kind = "interval"
-bounds = [0.0, 1.0]
-[field]
-kind = "analytic"
-u = "exp(0.9*x) + sin(2*x + 0.3)"
-[discretization]
-kernels = ["wendland-c2"]
-h = [0.08, 0.04, 0.02]
-h_over_eps = 4.0
-[study]
-operators = ["interpolation", "gradient/corrected"]
-treatments = ["truncation", "shepard"]
-"""
 
 WRONG = """[[expect]]
 scene = "tiny"
