@@ -46,7 +46,7 @@ from . import analysis, boundary, operators, study
 from .fields import AnalyticField
 
 __all__ = ["TARGETS", "NULL_TOL", "RIGHT_TOL", "DENSE_MAX", "parse_target", "operator_matrix",
-           "spectrum", "spectrum_row", "tasks", "run_task", "tables", "run", "verdicts"]
+           "spectrum", "spectrum_row", "tasks", "run_task", "tables", "verdicts"]
 
 TARGETS = ("laplacian", "divgrad")
 NULL_TOL = 1e-8     # relative to rho: an eigenvalue this close to 0 is 0 (the null space)
@@ -276,13 +276,6 @@ def tables(done: list[tuple[list[dict], list[dict]]]) -> tuple[pd.DataFrame, pd.
     """The (stability, heat) tables of finished tasks (:func:`run_task`'s pairs), in order."""
     return (pd.DataFrame([r for rows, _ in done for r in rows]),
             pd.DataFrame([r for _, heat_rows in done for r in heat_rows]))
-
-
-def run(scenes) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(stability, heat) tables of the scenes that ask for stability (``[study] stability``),
-    made in this process; ``study.run`` maps the same tasks on its executor."""
-    return tables([run_task(task) for sc in scenes for task in tasks(sc)])
-
 
 
 CASE = ("scene", "kernel", "operator", "variant", "treatment", "level", "path")
