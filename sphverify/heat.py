@@ -123,6 +123,9 @@ def problem_of(table: dict, domain: dict, dim: int, boundary_kind: str):
     from .references.fem import ReferenceProblem
     from .scene import fem_domain
 
+    if not isinstance(boundary_kind, str):
+        raise ValueError("steps with one kind of wall data on every wall ([field] boundary = "
+                         "'dirichlet' or 'neumann'), not one kind per wall")
     exact = table.get("exact")
     if not isinstance(exact, str) or _T not in parse_expression(exact, dim, True).free_symbols:
         raise ValueError("needs 'exact', a solution in x and t: the wall data, the source and "

@@ -281,3 +281,13 @@ def test_a_fixed_h_path_is_judged_over_eps():
     v = stability.verdicts(spec, runs).iloc[0]
     assert v.verdict == "inconsistent" and v.err_T == pytest.approx(err[-1])
     assert stability.verdicts(spec, runs.iloc[:0]).verdict.tolist() == ["stable"]  # no runs
+
+
+def test_heat_with_one_kind_of_data_per_wall_is_refused_in_one_line(make_scene_dict):
+    """Per-wall conditions ([field] boundary as a table) are taken by the spectra, not yet by
+    the heat runs: one line, not a TypeError's text."""
+    d = make_scene_dict(study={"stability": ["laplacian/morris"],
+                               "heat": {"exact": EXACT, "time": 0.1}})
+    d["field"]["boundary"] = {"default": "dirichlet", "x+": "neumann"}
+    with pytest.raises(SceneError, match="one kind of wall data on every wall"):
+        sv.scene_from_dict(d)
