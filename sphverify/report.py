@@ -228,18 +228,20 @@ def _stability(spectra: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
     lines = ["## Stability", "",
              "The operator on the fluid unknowns with the treatment folded in, M u + c: "
              "`unstable` when an eigenvalue of M has a positive real part (above 1e-6 of the "
-             "spectral radius) at some level or a time-stepping run amplifies a perturbation "
+             "spectral radius, and beyond the eigenvalue's own error bound eps ||M|| kappa, "
+             "`right_cond` = kappa) at some level or a time-stepping run amplifies a perturbation "
              "more than tenfold; else the heat equation's error at T against the FEM reference "
              "under refinement (Crank-Nicolson): `convergent` at `order_T`, `inconsistent` "
              "(stable, but the solution does not converge), or `stable` without a heat run "
-             "(`undecided` when an eigensolver did not converge at some level: no claim). "
+             "(`undecided` when an eigensolver did not converge at some level, or a "
+             "right-half-plane eigenvalue is inside its error bound: no claim). "
              "max Re(λ), dt_max/h² (forward Euler's limit) and the null space at the finest "
              "level (docs/theory.md §10).", "",
              _table(summary[[c for c in cols if c in summary]], index=False, floatfmt=".3g"),
              "", "### Spectra", ""]
     spec_cols = ["scene", "kernel", "operator", "variant", "treatment", "h", "eps", "n",
-                 "max_real", "spectral_radius", "dt_max_h2", "n_right", "n_null", "min_abs",
-                 "abscissa", "departure", "method", "status"]
+                 "max_real", "spectral_radius", "dt_max_h2", "n_right", "right_cond", "n_null",
+                 "min_abs", "abscissa", "departure", "method", "status"]
     lines += [_table(spectra[[c for c in spec_cols if c in spectra]], index=False,
                      floatfmt=".3g"), ""]
     if not runs.empty:

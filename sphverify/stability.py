@@ -15,7 +15,10 @@ unknowns with a treatment folded in is the affine map ``M u + c`` (``study.closu
   defective eigenvalue of a non-normal M (an m-fold one moves by ~ eps_mach^(1/m) rho); ``n_null``:
   those with |lambda| <= NULL_TOL rho (the null space: constants for a Neumann-like closure; for
   div grad also the lattice's alternating modes, §10.3); ``min_abs``: the smallest |lambda|
-  above that;
+  above that; ``right_cond``, ``right_resolved``: the condition number kappa of the rightmost
+  eigenvalue that is shown to lie in the right half plane (its real part beyond its error
+  bound eps_mach ||M||_1 kappa), and whether one is -- a real part inside its bound, as of a
+  defective eigenvalue, is no evidence of growth (:func:`_resolved`);
 * non-normality: the numerical abscissa ``abscissa`` = the largest eigenvalue of (M + M^T)/2,
   the initial growth rate d/dt ||exp(tM)||_2 at t = 0 (Trefethen & Embree 2005, ch. 14; it
   bounds ``max_real`` from above), and, from a full spectrum, Henrici's departure from
@@ -118,7 +121,9 @@ def _quantities(lam: np.ndarray, rho: float, near: np.ndarray | None = None,
     else:
         dt_max = math.inf
     near_mag = np.abs(near)
+    pool = near if (near.real > grows).sum() >= (right.real > grows).sum() else right
     return {"max_real": float(lam.real.max()), "n_right": n_right,
+            "_right": np.unique(pool[pool.real > grows])[::-1],
             "n_null": int((near_mag <= tiny).sum()),
             "min_abs": float(near_mag[near_mag > tiny].min()) if (near_mag > tiny).any()
             else math.nan, "dt_max": dt_max}
@@ -202,7 +207,59 @@ def spectrum(M: sp.spmatrix, dense_max: int = DENSE_MAX) -> dict:
         return {"status": f"failed: {type(e).__name__}: {e}".splitlines()[0]}
     out["symmetric"] = symmetric
     out["stable"] = out["n_right"] == 0
+    out |= _resolved(M, out.pop("_right"))
     return out | {"status": "ok"}
+
+
+def condition(M: sp.spmatrix, lam: complex, steps: int = 3) -> float:
+    """The condition number kappa = ||x|| ||y|| / |y^H x| of the eigenvalue ``lam`` of M, with x, y
+    its right and left eigenvectors, found by inverse iteration on one sparse LU of M - lam I
+    (shifted off lam by a round-off amount, so the LU exists). kappa = 1 for a normal M and grows
+    without bound as an eigenvalue becomes defective (Wilkinson 1965, ch. 2; Golub & Van Loan
+    2013, §7.2.2)."""
+    n = M.shape[0]
+    scale = max(float(abs(M).sum(axis=0).max()), np.finfo(float).tiny)
+    rng = np.random.default_rng(0)
+    for shift in (1e-13, 1e-10, 1e-7):
+        try:
+            lu = spla.splu(sp.csc_matrix(M - (lam + shift * scale) * sp.identity(n, complex)))
+            break
+        except RuntimeError:      # exactly singular at this shift
+            continue
+    else:
+        return math.inf
+    x = rng.standard_normal(n) + 0j
+    y = x.copy()
+    for _ in range(steps):
+        x = lu.solve(x)
+        x /= np.linalg.norm(x)
+        y = lu.solve(y, trans="H")
+        y /= np.linalg.norm(y)
+    overlap = abs(np.vdot(y, x))
+    return math.inf if overlap == 0 else 1.0 / overlap
+
+
+CANDIDATES = 16     # rightmost eigenvalues whose conditioning is checked, at most
+
+
+def _resolved(M: sp.csr_matrix, right: np.ndarray) -> dict:
+    """Whether the right half plane is shown to hold an eigenvalue: one of the (up to
+    CANDIDATES) rightmost computed eigenvalues with Re(lambda) beyond its error bound
+    eps_mach ||M||_1 kappa (LAPACK Users' Guide, 3rd ed., §4.8: the computed eigenvalue is exact
+    for a matrix within eps_mach ||M|| of M, and moves by kappa times that). A real part inside
+    its bound (a defective or nearly defective eigenvalue, kappa huge) has an unknown sign: it
+    is no evidence of growth. ``right_cond`` is kappa of the first resolved one (else of the
+    rightmost)."""
+    if not len(right):
+        return {"right_cond": math.nan, "right_resolved": False}
+    norm1 = float(abs(M).sum(axis=0).max())
+    first = math.nan
+    for lam in right[:CANDIDATES]:
+        kappa = condition(M, complex(lam))
+        first = kappa if math.isnan(first) else first
+        if lam.real > np.finfo(float).eps * norm1 * kappa:
+            return {"right_cond": kappa, "right_resolved": True}
+    return {"right_cond": first, "right_resolved": False}
 
 
 def spectrum_row(setup: study.Setup, h: float, treatment: str, target: str, neumann: bool,
@@ -285,13 +342,15 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
              rules: analysis.VerdictRules | None = None) -> pd.DataFrame:
     """Per case (scene, kernel, target, treatment): stability and convergence together.
 
-    ``unstable`` when an eigenvalue lies in the right half plane at some level or a time
+    ``unstable`` when an eigenvalue is shown to lie in the right half plane at some level (its
+    real part above RIGHT_TOL rho and beyond its error bound, ``right_resolved``) or a time
     stepping run amplifies (heat.GROWTH_LIMIT); else, with heat runs on at least three levels,
     the error at T under refinement (Crank-Nicolson; ``analysis.classify`` with the
     reference's error): ``convergent`` (a consistent order), ``inconsistent`` (a floor, or an
     error that grows: stable, but the solution does not converge), or the verdict of the
     sequence that prevents either (``not-asymptotic``, ``reference-limited``); ``stable``
-    without heat runs (``undecided`` when an eigensolver did not converge at some level);
+    without heat runs (``undecided`` when an eigensolver did not converge at some level, or a
+    right-half-plane eigenvalue lies within its error bound);
     ``failed`` when a level has no spectrum.
     """
     out = []
@@ -315,12 +374,15 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
             row["err_T"] = float(cn.err_T_all.iloc[-1])
             fit = analysis.classify(cn[x], cn.err_T_all, ref_err=cn.ref_err_T_all, rules=rules)
             row["order_T"], row["evidence"] = fit.order, fit.verdict
+        resolved = g.right_resolved.astype(bool) if "right_resolved" in g else True
         if (g.status != "ok").any():
             verdict = "failed"
-        elif (g.n_right > 0).any() or h.unstable.astype(bool).any():
+        elif ((g.n_right > 0) & resolved).any() or h.unstable.astype(bool).any():
             verdict = "unstable"
-        elif not len(cn) and "converged" in g and not g.converged.astype(bool).all():
-            verdict = "undecided"      # an eigensolver did not converge: no claim either way
+        elif not len(cn) and ((g.n_right > 0).any() or (
+                "converged" in g and not g.converged.astype(bool).all())):
+            verdict = "undecided"      # an eigensolver did not converge, or a right-half-plane
+            #                            eigenvalue within its error bound: no claim either way
         elif not len(cn):
             verdict = "stable"
         else:

@@ -291,3 +291,66 @@ def test_heat_with_one_kind_of_data_per_wall_is_refused_in_one_line(make_scene_d
     d["field"]["boundary"] = {"default": "dirichlet", "x+": "neumann"}
     with pytest.raises(SceneError, match="one kind of wall data on every wall"):
         sv.scene_from_dict(d)
+
+
+def test_eigenvalue_condition_numbers_match_lapack():
+    """stability.condition (inverse iteration on one sparse LU) against the left and right
+    eigenvectors of LAPACK's geev, on a non-normal matrix with real and complex eigenvalues."""
+    import scipy.linalg as la
+    rng = np.random.default_rng(5)
+    A = np.diag(-np.arange(1.0, 21.0)) + np.triu(rng.standard_normal((20, 20)), 1) * 3.0
+    A[0, 1], A[1, 0] = 4.0, -4.0                         # one complex pair
+    lam, left, right = la.eig(A, left=True, right=True)
+    kappa = (np.linalg.norm(left, axis=0) * np.linalg.norm(right, axis=0)
+             / np.abs(np.sum(left.conj() * right, axis=0)))
+    assert kappa.max() > 10.0                             # non-normal enough to matter
+    for i in range(len(lam)):
+        got = stability.condition(sp.csr_matrix(A), lam[i])
+        assert got == pytest.approx(kappa[i], rel=1e-6), (lam[i], got, kappa[i])
+
+
+def test_a_defective_eigenvalue_is_no_evidence_of_growth():
+    """docs/theory.md §10.5: a 4 x 4 nilpotent Jordan block inside a stable matrix (turned by an
+    orthogonal similarity) is computed with a positive real part far above RIGHT_TOL rho, and
+    a condition number that puts it inside its error bound: not resolved, and the case is
+    ``undecided``, not ``unstable``; the same matrix with the block's eigenvalue moved to +1e-2
+    (well conditioned) is resolved."""
+    n = 40
+    rng = np.random.default_rng(1)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+
+    def turned(top):
+        A = np.diag(np.r_[-np.arange(1.0, n - 3), np.full(4, top)])
+        for k in range(3):
+            A[n - 4 + k, n - 3 + k] = 10.0 if top == 0.0 else 0.0
+        return sp.csr_matrix(Q @ A @ Q.T)
+
+    defective = stability.spectrum(turned(0.0))
+    assert defective["n_right"] >= 1 and defective["max_real"] > 10 * stability.RIGHT_TOL * 36
+    assert not defective["right_resolved"] and defective["right_cond"] > 1e8
+    genuine = stability.spectrum(turned(1e-2))
+    assert genuine["right_resolved"] and genuine["right_cond"] < 10.0
+    case = {"scene": "s", "kernel": "wendland-c4", "operator": "divgrad",
+            "variant": "difference", "treatment": "t", "level": "discrete",
+            "path": "fixed-ratio", "h": 0.1, "status": "ok", "dt_max_h2": 0.0, "n_null": 0,
+            "converged": True}
+    rows = pd.DataFrame([case | {k: defective[k] for k in ("n_right", "max_real",
+                                                            "right_resolved")}])
+    assert stability.verdicts(rows, pd.DataFrame()).verdict.tolist() == ["undecided"]
+    rows["right_resolved"] = True
+    assert stability.verdicts(rows, pd.DataFrame()).verdict.tolist() == ["unstable"]
+
+
+def test_the_thin_channel_growth_is_resolved():
+    """docs/theory.md §10.5: on hard/thin-channel's finest level (80 particles, both walls in
+    every support) div grad/difference with the even mirror has positive real eigenvalues of
+    ~3e-6 rho whose condition number is O(1): a resolved growth, so ``unstable`` stands."""
+    from sphverify import library
+    scene = sv.load_scene(library.scene_file("hard/thin-channel"))
+    level = scene.levels[-1]
+    setup = study.prepare(scene, scene.kernels[0], level.h, level.eps)
+    M, _ = stability.operator_matrix(setup, "ghost-symmetric", "divgrad/difference")
+    out = stability.spectrum(M)
+    rho = out["spectral_radius"]
+    assert 1e-6 * rho < out["max_real"] < 1e-5 * rho
+    assert out["right_resolved"] and out["right_cond"] < 10.0
