@@ -200,7 +200,7 @@ def test_threaded_and_serial_compilations_are_cached_apart(tmp_path):
     own name, so it is compiled serially instead of loading the threaded machine code (which a
     shared name would give it whenever the threaded one was cached first)."""
     code = ("import numpy as np\n"
-            "from sphverify import operators as op\n"
+            "from sphverify.operators import pairs as op\n"
             "ip, d = np.array([0, 1]), np.ones(1)\n"
             "op._csr_rowsum[0](ip, d)\n"
             "op._csr_rowsum[1](ip, d)\n"
@@ -210,7 +210,7 @@ def test_threaded_and_serial_compilations_are_cached_apart(tmp_path):
                          check=True)
     assert out.stdout.split() == ["0"]
     names = sorted(p.name.split("-")[0] for p in tmp_path.rglob("*_csr_rowsum*.nbi"))
-    assert names == ["operators._csr_rowsum_py", "operators._csr_rowsum_py_serial"]
+    assert names == ["pairs._csr_rowsum_py", "pairs._csr_rowsum_py_serial"]
 
 
 def test_block_product_is_numpys_product():

@@ -14,7 +14,7 @@ from scipy.spatial.distance import cdist
 import sphverify as sv
 from sphverify import neighbors, operators, study
 from sphverify.fields import AnalyticField
-from sphverify.mps import dictionary_kernel, ideal_lattice
+from sphverify.operators.mps import dictionary_kernel, ideal_lattice
 
 RE = (2.1, 3.1)
 

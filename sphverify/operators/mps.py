@@ -29,15 +29,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from .kernels import Kernel
-from .operators import (
-    Assembled,
-    Entry,
-    OperatorForm,
-    _exact_divergence,
-    _exact_gradient,
-    register_operator,
-)
+from ..kernels import Kernel
+from .assembled import Assembled, Entry
+from .forms import OperatorForm, _exact_divergence, _exact_gradient, register_operator
 
 __all__ = ["ideal_lattice", "weight", "dictionary_kernel", "DEFAULT_RE"]
 

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .operators import Assembled, Entry, OperatorForm, _entry, _grad_entries, register_operator
+from .assembled import Assembled, Entry
+from .forms import OperatorForm, _entry, _grad_entries, register_operator
 
 __all__: list[str] = []
 

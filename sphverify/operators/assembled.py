@@ -1,0 +1,95 @@
+"""An assembled operator: a table of scalar entries over the blocks.
+
+Each entry is a set of per-pair coefficients on every block plus a diagonal on the targets' own
+values (the ``- u_i`` of the difference forms). Its value is  sum_b R_b u_b + S u_t  with u_b the
+values on block b's sources: ``Assembled.apply`` evaluates it by the blocks' compiled mat-vecs,
+``Assembled.matrices`` returns the very same coefficients as sparse R_b and S. Vector quantities
+are stacked component-major: [all x-components, all y-components, ...].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .pairs import Block
+
+__all__ = ["Entry", "Assembled"]
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One scalar entry of an operator: sum_b sum_j coef[b]_ij u_b,j + diag_i u_i + const_i
+    (``const``: terms that carry no unknown, e.g. pair-dependent ghost values; None for 0)."""
+
+    coef: list[np.ndarray]
+    diag: np.ndarray
+    const: np.ndarray | None = None
+
+
+@dataclass
+class Assembled:
+    """An operator on ``blocks``: the (n_out x n_in) table of scalar entries.
+
+    ``apply`` gives its values; ``matrices`` the same operator as sparse matrices
+    (R_b per block and S, component-major) for the stability analysis.
+    """
+
+    entries: list[list[Entry]]
+    blocks: list[Block]
+
+    @property
+    def n_out(self) -> int:
+        return len(self.entries)
+
+    @property
+    def n_in(self) -> int:
+        return len(self.entries[0])
+
+    def apply(self, sources: list[np.ndarray], own: np.ndarray) -> np.ndarray:
+        """Values (n, n_out) from the source values of each block (n_src_b, n_in) and the
+        targets' own values (n, n_in)."""
+        out = np.zeros((len(own), self.n_out))
+        for c in range(self.n_in):       # each output gets its terms in the order (c, diag, b)
+            column = [row[c] for row in self.entries]
+            for a, e in enumerate(column):
+                out[:, a] += e.diag * own[:, c]
+            for ib, (b, u) in enumerate(zip(self.blocks, sources)):
+                values = b.matvecs([e.coef[ib] for e in column], np.ascontiguousarray(u[:, c]))
+                for a, v in enumerate(values):
+                    out[:, a] += v
+        for a, row in enumerate(self.entries):
+            for e in row:
+                if e.const is not None:
+                    out[:, a] += e.const
+        return out
+
+    def constant(self) -> np.ndarray:
+        """The terms without an unknown, stacked per output (component-major), (n_out n,)."""
+        n = self.blocks[0].n_targets
+        out = np.zeros((self.n_out, n))
+        for a, row in enumerate(self.entries):
+            for e in row:
+                if e.const is not None:
+                    out[a] += e.const
+        return out.ravel()
+
+    def bound(self, sources: list[np.ndarray], own: np.ndarray) -> np.ndarray:
+        """sum over entries of sum_j |coef_ij| e_j + |diag_i| e_i: how far the operator can move
+        when its input values carry errors of size e (per source, and per target) — (n,)."""
+        out = np.zeros(len(own))
+        for row in self.entries:
+            for e in row:
+                out += np.abs(e.diag) * own
+                for b, coef, err in zip(self.blocks, e.coef, sources):
+                    out += b.absmatvec(coef, np.ascontiguousarray(err))
+        return out
+
+    def matrices(self) -> tuple[list[sp.csr_matrix], sp.csr_matrix]:
+        """(R_b per block, S): sum_b R_b u_b + S u_t, vectors stacked component-major."""
+        R = [sp.bmat([[b.matrix(e.coef[ib]) for e in row] for row in self.entries], format="csr")
+             for ib, b in enumerate(self.blocks)]
+        S = sp.bmat([[sp.diags(e.diag) for e in row] for row in self.entries], format="csr")
+        return R, S

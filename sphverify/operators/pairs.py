@@ -1,0 +1,288 @@
+"""The pair block: the pairs between targets and one source set, with their kernel values.
+
+A block carries, per pair, dx = x_i - y_j, the volume-weighted kernel ``w = V_j W_ij`` and
+``f = V_j W'(r_ij)/r_ij`` (so V_j grad_i W_ij = f x_ij), and the compiled passes over its CSR pairs
+(row sums, mat-vecs, products, row and source scalings) that the operator forms are built from
+(``operators.forms``). ``block`` finds the pairs and their values in one search
+(``neighbors.search``); ``make_block`` computes the values on given pairs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from .. import neighbors
+from ..jit import both, pick
+from ..kernels import Kernel, compiled_shape, pair_weights
+from ..neighbors import Pairs
+
+__all__ = ["Wall", "Block", "block", "make_block", "warm_up"]
+
+
+@dataclass(frozen=True)
+class Wall:
+    """What a block of wall quadrature nodes carries besides its pairs: the outward unit normal
+    at every node, the wall distance of every target, and 1.0 on the nodes of walls with
+    Dirichlet data (0.0 where the wall gives Neumann data). With ``pair_depth`` the distance a
+    wall term divides by is that of each pair, |(x_i - y_s) . n_s|, kept above ``pair_depth``
+    (Ferrand et al. 2013's wall-shear term), instead of the target's own wall distance."""
+
+    normal: np.ndarray      # (n_sources, d)
+    depth: np.ndarray       # (n_targets,)
+    dirichlet: np.ndarray   # (n_sources,)
+    pair_depth: float = 0.0  # > 0: the wall distance of a pair is max(|x_is . n_s|, pair_depth)
+
+
+@dataclass(frozen=True)
+class Block:
+    """Pair data between the targets and one source set.
+
+    ``channel`` says what the sources are: "volume" (particles, images, dummies, quadrature
+    nodes: w = V_j W_ij), or the nodes of a boundary quadrature on the walls, whose pairs carry
+    w = A_s W(x_i - y_s) (A_s the node's area) and whose values are the wall's data: "value"
+    (the trace u_w) or "flux" (du/dn); ``wall`` holds their normals. An operator form with
+    boundary-integral terms (``OperatorForm.wall_terms``) gives them their coefficients.
+    """
+
+    pairs: Pairs
+    dx: np.ndarray        # (npairs, d): x_i - y_j (a view of a (d, npairs) array when compiled)
+    w: np.ndarray         # (npairs,): V_j W_ij
+    f: np.ndarray         # (npairs,): V_j W'(r_ij) / r_ij   (0 for the self pair)
+    y: np.ndarray         # (n_sources, d) source positions
+    channel: str = "volume"
+    wall: Wall | None = None
+    volume: np.ndarray | None = None   # (n_sources,) V_j (or a node's area), unscaled
+
+    @property
+    def surface(self) -> bool:
+        return self.channel != "volume"
+
+    @property
+    def n_targets(self) -> int:
+        return len(self.pairs.indptr) - 1
+
+    def matrix(self, data: np.ndarray) -> sp.csr_matrix:
+        """The (n_targets, n_sources) CSR matrix with ``data`` on the pairs."""
+        p = self.pairs
+        return sp.csr_matrix((data, p.indices, p.indptr), shape=(self.n_targets, p.n_sources))
+
+    def rowsum(self, data: np.ndarray) -> np.ndarray:
+        """sum_j data_ij for every target i."""
+        return pick(_csr_rowsum, len(data))(self.pairs.indptr, data)
+
+    def matvec(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """sum_j data_ij v_j for every target i."""
+        return pick(_csr_matvec, len(data))(self.pairs.indptr, self.pairs.indices, data, v)
+
+    def absmatvec(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """sum_j |data_ij| v_j for every target i."""
+        return pick(_csr_absmatvec, len(data))(self.pairs.indptr, self.pairs.indices, data, v)
+    def product(self, a: np.ndarray, b: np.ndarray | float) -> np.ndarray:
+        """a_ij b_ij over the pairs (or a_ij b for a number b): numpy's products, by a compiled
+        pass threaded by the work."""
+        out = np.empty(len(a))
+        factor = np.ascontiguousarray(b, float) if np.ndim(b) else np.full(1, float(b))
+        pick(_product, len(a))(np.ascontiguousarray(a, float), factor, out)
+        return out
+
+    def matvecs(self, data: list[np.ndarray], v: np.ndarray) -> list[np.ndarray]:
+        """[sum_j d_ij v_j for d in data]: the same numbers as ``matvec`` on each, up to three
+        per pass over the pairs (the indices and v_j are read once for all)."""
+        p, out = self.pairs, []
+        for k in range(0, len(data), 3):
+            group = data[k:k + 3]
+            m = len(group)
+            group = group + [group[0]] * (3 - m)
+            res = pick(_csr_matvec3, m * p.n_pairs)(p.indptr, p.indices, *group, v, m)
+            out += list(res[:m])
+        return out
+
+    def scaled(self, row_factor: np.ndarray | None = None,
+               source_mask: np.ndarray | None = None) -> "Block":
+        """Rows scaled by ``row_factor`` (Shepard) and/or pairs to masked-out sources zeroed:
+        w and f times s_ij = row_factor_i source_mask_j (dx and the pairs are shared); the
+        volumes of masked-out sources become 0 (forms that weigh pairs by V_j alone, MPS)."""
+        p, n = self.pairs, len(self.w)
+        rf = np.ones(0) if row_factor is None else np.ascontiguousarray(row_factor, float)
+        sm = np.ones(0) if source_mask is None else np.ascontiguousarray(source_mask, float)
+        w, f = np.empty(n), np.empty(n)
+        pick(_csr_scale, n)(p.indptr, p.indices, self.w, self.f, rf, sm, w, f)
+        volume = self.volume if source_mask is None or self.volume is None else \
+            self.volume * np.asarray(source_mask, float)
+        return Block(p, self.dx, w, f, self.y, self.channel, self.wall, volume)
+
+
+def _csr_matvec_py(indptr, indices, data, v):
+    n = len(indptr) - 1
+    out = np.zeros(n)
+    for i in numba.prange(n):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += data[k] * v[indices[k]]
+        out[i] = s
+    return out
+
+
+_csr_matvec = both(_csr_matvec_py)
+
+
+def _csr_absmatvec_py(indptr, indices, data, v):
+    n = len(indptr) - 1
+    out = np.zeros(n)
+    for i in numba.prange(n):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += abs(data[k]) * v[indices[k]]
+        out[i] = s
+    return out
+
+
+_csr_absmatvec = both(_csr_absmatvec_py)
+def _csr_matvec3_py(indptr, indices, d0, d1, d2, v, m):
+    """(sum_j d0_ij v_j, ...) for the first m of d0, d1, d2: each sum in the order of
+    _csr_matvec, the rows' indices and v_j read once."""
+    n = len(indptr) - 1
+    o0, o1, o2 = np.zeros(n), np.zeros(n if m > 1 else 0), np.zeros(n if m > 2 else 0)
+    for i in numba.prange(n):
+        s0 = s1 = s2 = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            vj = v[indices[k]]
+            s0 += d0[k] * vj
+            if m > 1:
+                s1 += d1[k] * vj
+            if m > 2:
+                s2 += d2[k] * vj
+        o0[i] = s0
+        if m > 1:
+            o1[i] = s1
+        if m > 2:
+            o2[i] = s2
+    return o0, o1, o2
+
+
+_csr_matvec3 = both(_csr_matvec3_py)
+
+
+def _csr_rowsum_py(indptr, data):
+    n = len(indptr) - 1
+    out = np.zeros(n)
+    for i in numba.prange(n):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += data[k]
+        out[i] = s
+    return out
+
+
+_csr_rowsum = both(_csr_rowsum_py)
+
+
+def _csr_scale_py(indptr, indices, w, f, row_factor, source_mask, w_out, f_out):
+    """w_out, f_out = s w, s f with s_ij = row_factor_i source_mask_j (an empty array: 1)."""
+    n = len(indptr) - 1
+    for i in numba.prange(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            s = 1.0
+            if len(row_factor):
+                s = s * row_factor[i]
+            if len(source_mask):
+                s = s * source_mask[indices[k]]
+            w_out[k] = w[k] * s
+            f_out[k] = f[k] * s
+
+
+_csr_scale = both(_csr_scale_py)
+
+
+def _product_py(a, b, out):
+    """out = a * b elementwise, or a * b[0] for a single-entry b."""
+    n = len(a)
+    if len(b) == 1 and n != 1:
+        for k in numba.prange(n):
+            out[k] = a[k] * b[0]
+    else:
+        for k in numba.prange(n):
+            out[k] = a[k] * b[k]
+
+
+_product = both(_product_py)
+
+
+def _pair_block_py(indptr, indices, x, y, volume, sid, c, h, dx, w, f):
+    """dx[:, k] = x_i - y_j, (w, f) by ``kernels.pair_weights`` for every stored pair k = (i, j)."""
+    n, d = x.shape
+    for i in numba.prange(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            acc = 0.0
+            for a in range(d):
+                e = x[i, a] - y[j, a]
+                dx[a, k] = e
+                acc += e * e
+            w[k], f[k] = pair_weights(sid, np.sqrt(acc), volume[j] * c, h)
+
+
+_pair_block = both(_pair_block_py)
+
+
+def warm_up() -> None:
+    """Run both compilations of the loops the study uses once (loads the machine code; the
+    study's blocks come from ``block``, so make_block's pass compiles on its first call)."""
+    indptr, indices, data = np.array([0, 1]), np.zeros(1, neighbors.INDEX), np.ones(1)
+    out = np.zeros((2, 1))
+    for matvec, matvec3, absmatvec, rowsum, scale, product in zip(
+            _csr_matvec, _csr_matvec3, _csr_absmatvec, _csr_rowsum, _csr_scale, _product):
+        matvec(indptr, indices, data, data)
+        matvec3(indptr, indices, data, data, data, data, 3)
+        absmatvec(indptr, indices, data, data)
+        rowsum(indptr, data)
+        scale(indptr, indices, data, data, data, data, out[0], out[1])
+        product(data, data, out[0])
+
+
+def block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, kernel: Kernel, h: float) -> Block:
+    """The pairs between targets ``x`` and sources ``y`` (volumes ``volume``) within the
+    kernel's support, with their kernel values: one search whose pass also computes dx, w and f
+    (``neighbors.search``) for a built-in kernel; the search, then ``make_block``, for a
+    kernel given as numpy functions."""
+    dim = x.shape[1]
+    sid = compiled_shape(kernel, dim)
+    if sid is None:
+        return make_block(x, y, volume, neighbors.pairs(x, y, kernel.support(h)), kernel, h)
+    p, dx, w, f = neighbors.search(x, y, kernel.support(h), volume, sid,
+                                   kernel.norm[dim] / h**dim, h)
+    return Block(p, dx.T, w, f, y, volume=volume)
+
+
+def make_block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, pairs: Pairs, kernel: Kernel,
+               h: float) -> Block:
+    """Kernel values on the given pairs between targets ``x`` and sources ``y`` (volumes
+    ``volume``): dx = x_i - y_j, r = |dx|, q = r/h, v = V_j C_d h^-d, w = v w(q) and
+    f = v w'(q) / (r h) (0 at r = 0). A compiled pass over the pairs for a built-in kernel;
+    numpy arrays of the same formulas for a kernel given as numpy functions."""
+    dim = x.shape[1]
+    sid = compiled_shape(kernel, dim)
+    c = kernel.norm[dim] / h**dim
+    if sid is not None:
+        n = pairs.n_pairs
+        dx, w, f = np.empty((dim, n)), np.empty(n), np.empty(n)
+        pick(_pair_block, n)(pairs.indptr, pairs.indices, np.ascontiguousarray(x, float),
+                             np.ascontiguousarray(y, float),
+                             np.ascontiguousarray(volume, float), sid, c, h, dx, w, f)
+        return Block(pairs, dx.T, w, f, y, volume=volume)
+    rows, cols = pairs.rows, pairs.indices
+    dx = x[rows] - y[cols]
+    r2 = dx[:, 0] * dx[:, 0]
+    for k in range(1, dim):             # summed in the order of the compiled loops
+        r2 += dx[:, k] * dx[:, k]
+    r = np.sqrt(r2)
+    shape, slope = kernel.shape(dim)
+    q = r / h
+    v = volume[cols] * c
+    w = v * shape(q)
+    f = np.divide(v * slope(q), r * h, out=np.zeros_like(r), where=r > 0)
+    return Block(pairs, dx, w, f, y, volume=volume)
