@@ -3,6 +3,8 @@ time the median of repeats (no one-off cost of a first call in it)."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 import sphverify as sv
@@ -12,7 +14,7 @@ from sphverify import study
 def _clock(monkeypatch, durations: list[float], calls: list[int]):
     """A fake perf_counter: call k of ``fn`` lasts durations[k] seconds."""
     now = [0.0]
-    monkeypatch.setattr(study.time, "perf_counter", lambda: now[0])
+    monkeypatch.setattr(time, "perf_counter", lambda: now[0])
 
     def fn():
         now[0] += durations[len(calls)]

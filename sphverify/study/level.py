@@ -1,0 +1,104 @@
+"""One level of a scene: its particles, the source sets its treatments sum over, one neighbour
+search per set; the scene's fields and FEM reference.
+
+``prepare`` builds only what the scene's treatments name (no ghosts without a ghost treatment, no
+dummy layer, no wall quadrature unless asked); with ``gauss`` the sources are the Gauss nodes of the
+continuous formulation instead of the particles.
+"""
+
+from __future__ import annotations
+
+import time
+
+from .. import boundary, operators
+from ..fields import AnalyticField
+from ..geometry import make_domain
+from ..kernels import get_kernel
+from ..particles import fill, quadrature
+from ..scene import Scene
+
+Setup = boundary.Context     # what a level shares between treatments and operators
+
+
+def has_interior(scene: Scene, kernel_name: str) -> bool:
+    """Whether some level of ``scene`` has a particle at least one support radius from every
+    wall -- an interior region (the complement of :func:`prepare`'s band). A channel thinner
+    than two supports, or a disc of radius below one, has none: its cases have no interior
+    rows."""
+    domain = make_domain(scene.domain)
+    kernel = get_kernel(kernel_name)
+    for level in sorted(scene.levels, key=lambda lv: lv.h):     # the smallest support first
+        parts = fill(domain, level.eps, scene.lattice, scene.jitter, scene.seed)
+        if (domain.wall_distance(parts.x) >= kernel.support(level.h)).any():
+            return True
+    return False
+
+
+def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
+            gauss: int | None = None, quad: int | None = None,
+            band_only: bool = False) -> Setup:
+    """Particles, the parts the scene's treatments sum over (only those: images, a dummy layer,
+    a boundary quadrature) and one neighbour search per particle set.
+
+    With ``gauss`` (points per cell and axis) the sources are Gauss nodes instead of the
+    particles: the continuous formulation, evaluated at the same particles (``quadrature_cells``,
+    with ``quad`` cells per h, default the scene's). ``band_only``: the operators are evaluated
+    at the band particles alone (the sources are all of them).
+    """
+    t0 = time.perf_counter()
+    domain = make_domain(scene.domain)
+    kernel = get_kernel(kernel_name)
+    parts = fill(domain, eps, scene.lattice, scene.jitter, scene.seed)
+    cell = None if gauss is None else quadrature_cells(parts, h, quad or scene.quadrature)
+    src = parts if gauss is None else quadrature(domain, cell, gauss)
+    radius = kernel.support(h)
+    band = domain.wall_distance(parts.x) < radius
+    x, volume = (parts.x[band], parts.volume[band]) if band_only else (parts.x, parts.volume)
+    band = band[band] if band_only else band
+    needs = {k for t in scene.treatments for k in boundary.get_treatment(t).sources}
+    fluid = operators.block(x, src.x, src.volume, kernel, h)
+    s = Setup(domain, kernel, h, parts.eps, x, volume, src.x, src.volume, radius, fluid, band,
+              gauss=gauss, cell=cell, mirror_ghosts="mirror" in needs, lattice=scene.lattice,
+              params={"spacing": parts.eps, "mps_re": scene.mps_re})
+    s.image_part()
+    if "layer" in needs:
+        s.layer()
+    if "wall" in needs:
+        s.wall()
+    s.seconds = time.perf_counter() - t0
+    return s
+
+
+def quadrature_cells(parts, h: float, per_h: int) -> float:
+    """Cell width of the continuous formulation's quadrature: about h / per_h, and eps / (2m) so
+    that every cell-centred particle x_i, and x_i +- k h (the kernel's breakpoints and support
+    edge, for h/eps rational enough), fall on cell boundaries, as do the walls. Each cell then
+    holds a smooth piece of the integrand in 1-D and Gauss quadrature converges fast."""
+    eps = parts.spacing[0]
+    ratio = h / eps
+    m0 = max(1, round(per_h / (2 * ratio)))
+    aligned = [m for m in range(m0, 4 * m0 + 1) if abs(2 * m * ratio - round(2 * m * ratio)) < 1e-9]
+    return eps / (2 * (aligned[0] if aligned else m0))
+
+
+def reference(scene: Scene):
+    """The scene's FEM reference (solved once, then read from the cache), or None."""
+    if scene.field["kind"] == "analytic":
+        return None
+    from ..references.fem import ReferenceProblem, solve_reference
+
+    return solve_reference(ReferenceProblem.from_dict(scene.field["problem"]))
+
+
+def fields(scene: Scene) -> dict:
+    """The fields the operators act on: "scalar" (u; Stokes: the pressure) and "vector"."""
+    f = scene.field
+    ref = reference(scene)
+    if ref is not None:
+        return {"scalar": ref.pressure, "vector": ref} if ref.is_vector else {"scalar": ref}
+    out = {}
+    if "u" in f:
+        out["scalar"] = AnalyticField.from_text(f["u"], scene.dim)
+    if "v" in f:
+        out["vector"] = AnalyticField.from_text(f["v"], scene.dim)
+    return out

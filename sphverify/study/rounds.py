@@ -1,0 +1,58 @@
+"""What a run measures: the tasks of a scene (one per kernel, resolution and level), and the
+companion measurements that flat cases need (``docs/verdicts.md``) in a second round.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ..kernels import get_kernel
+from ..scene import Scene
+
+
+def tasks(scene: Scene, vtu: str | None = None) -> list[dict]:
+    """One serialisable task per kernel, resolution and level (discrete sums, or the continuous
+    formulation by quadrature); ``vtu``: a folder for particle files."""
+    return [{"scene": scene.to_dict(), "kernel": k, "resolution": i, "level": lv, "vtu": vtu}
+            for lv in scene.formulations for k in scene.kernels
+            for i in range(len(scene.levels))]
+
+
+COMPANION_PAIRS = 1.2e7  # the largest companion measurement the study makes on its own
+
+
+def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
+                    orders: pd.DataFrame) -> list[dict]:
+    """The companion measurements that flat cases need (``docs/verdicts.md``): per scene and
+    kernel with a flat discrete case that has no continuous level to compare with, one task at
+    the finest level whose repeat at twice h/eps stays within :data:`COMPANION_PAIRS` pairs
+    (a flat error is at its floor on every level; the floor part of the companion's error is
+    taken as E_c - (E - F) where a level is not at it), for just the treatments and operators of
+    those cases."""
+    need = orders[(orders.verdict == "flat") & (orders.level == "discrete")
+                  & (orders.path != "fixed-h")
+                  & orders.evidence.str.contains("no companion", regex=False)]
+    by_name = {sc.name: sc for sc in scenes}
+    out = []
+    for (name, kernel), cases in need.groupby(["scene", "kernel"], sort=True):
+        sc = by_name[name]
+        radius = get_kernel(kernel).support
+        ball = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[sc.dim]
+        counts = results[(results.scene == name) & (results.kernel == kernel)
+                         & (results.role == "main")].groupby("h").n_particles.max()
+        chosen = None     # the finest level whose companion is affordable
+        for i in range(len(sc.levels) - 1, -1, -1):
+            lv = sc.levels[i]
+            n = counts.get(lv.h, 0) * 2**sc.dim
+            if n * ball * (2.0 * radius(lv.h) / lv.eps) ** sc.dim <= COMPANION_PAIRS:
+                chosen = i
+                break
+        if chosen is None:
+            continue
+        out.append({"scene": sc.to_dict(), "kernel": kernel, "resolution": chosen,
+                    "level": "discrete", "vtu": None, "eps_factor": 0.5, "role": "companion",
+                    "treatments": sorted(set(cases.treatment)),
+                    "operators": sorted({f"{o}/{v}" for o, v in zip(cases.operator,
+                                                                    cases.variant)})})
+    return out

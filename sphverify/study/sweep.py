@@ -1,0 +1,302 @@
+"""A run: the rounds of tasks on an executor (serial, a process pool, a Dask client), each task's
+rows taken from the task cache or computed and kept as soon as they finish, then orders and
+verdicts; the process pool stopped on every way out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from dataclasses import field as default
+from pathlib import Path
+
+import pandas as pd
+
+from .. import analysis, budget, cachedir, plugins, taskcache, twoscale
+from ..kernels import get_kernel
+from ..paths import sweep
+from ..provenance import code_hash, scene_hash
+from ..scene import Scene, check_distinct
+from .level import reference
+from .measure import _one_thread, run_task, warm_up
+from .rounds import companion_tasks, tasks
+
+
+class RunError(RuntimeError):
+    """A run that could not finish (a worker process died); one line."""
+
+
+@dataclass
+class Study:
+    """What a run gives: one row per case and level, and one per case, region and norm; for
+    scenes that ask (``[study] stability``), one per operator spectrum and per heat run."""
+
+    scene_names: list[str]
+    results: pd.DataFrame
+    orders: pd.DataFrame
+    n_tasks: int = 0       # the tasks of the run, all rounds
+    reused: int = 0        # of which taken from the task cache
+    stability: pd.DataFrame = default(default_factory=pd.DataFrame)
+    heat: pd.DataFrame = default(default_factory=pd.DataFrame)
+
+
+def _watch_parent(parent: int, vtu: str | None) -> None:
+    """A worker's watch: exit as soon as the process that started it is gone (killed with -9,
+    it can shut nothing down), instead of computing on for nobody; first remove the temporary
+    folders of dead runs beside the VTU folder (paths.sweep: the parent's staging folder)."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    if vtu is not None:
+        sweep(Path(vtu).resolve().parent)
+    os._exit(1)
+
+
+def _worker_start(parent: int, vtu: str | None) -> None:
+    threading.Thread(target=_watch_parent, args=(parent, vtu), daemon=True).start()
+    _one_thread()
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Ctrl-C ignored while the workers are started, so that they inherit it ignored: Ctrl-C
+    reaches every process of the terminal's group, and only the parent is to handle it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Cancel the cases not started and end the workers now (a running case is abandoned).
+    ProcessPoolExecutor has no public handle on its workers before Python 3.14
+    (``terminate_workers``); its process table is the one there is."""
+    workers = list((pool._processes or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in workers:
+        p.terminate()
+    for p in workers:
+        p.join()
+
+
+def preflight(scenes: list[Scene], executor: str | Executor = "serial",
+              max_memory: int | None = None) -> int:
+    """What a run checks before anything runs — distinct scene names, every task within
+    ``max_memory`` bytes (default: budget.default_max_memory()) — each refusal one SceneError
+    line; returns how many tasks may run at once."""
+    check_distinct(scenes)
+    limit = budget.default_max_memory() if max_memory is None else max_memory
+    cores = (os.cpu_count() or 1) if executor == "processes" else 1
+    return budget.fit_workers(scenes, cores, limit)
+
+
+def _in_order(todo: list[dict], run_one, done) -> list[list[dict]]:
+    """Run the tasks one after the other here; ``done(i, rows)`` after each."""
+    out = []
+    for i, task in enumerate(todo):
+        out.append(run_one(task))
+        done(i, out[-1])
+    return out
+
+
+def _gathered(todo: list[dict], submit, done) -> list[list[dict]]:
+    """Submit every task, then take the rows as they come (``done(i, rows)`` for each, so that
+    a finished task is kept at once), returned in task order."""
+    futures = {submit(task): i for i, task in enumerate(todo)}
+    out: list[list[dict] | None] = [None] * len(todo)
+    pending = set(futures)
+    while pending:
+        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for f in sorted(finished, key=futures.__getitem__):
+            i = futures[f]
+            out[i] = f.result()
+            done(i, out[i])
+    return out
+
+
+def _stability(scenes: list[Scene], map_tasks) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The operator spectra and heat runs of the scenes that ask (``[study] stability``), one
+    task per kernel and level on the run's executor (not cached: the spectra are cheap beside
+    what a cache check would cost to key)."""
+    from .. import stability  # it imports this package
+
+    names = plugins.given()
+    todo = [t | {"kind": "stability", "plugins": names}
+            for sc in scenes for t in stability.tasks(sc)]
+    return stability.tables(map_tasks(todo, lambda i, rows: None) if todo else [])
+
+
+def _run_one(task: dict):
+    """What a worker runs: a stability task (``"kind": "stability"``: sphverify.stability's
+    spectra and heat runs of one level) or a measurement task (:func:`run_task`)."""
+    if task.get("kind") == "stability":
+        from .. import stability  # it imports this package
+
+        plugins.load(task.get("plugins", ()))
+        return stability.run_task(task)
+    return run_task(task)
+
+
+def _executor_of(executor):
+    """A ``distributed.Client`` stands for its executor (``Client.get_executor()``), once the
+    plugin modules given to this process are on its workers."""
+    if not isinstance(executor, (str, Executor)) and hasattr(executor, "get_executor"):
+        from ..executors import share_plugins
+
+        share_plugins(executor)
+        return executor.get_executor()
+    return executor
+
+
+@contextlib.contextmanager
+def _mapper(executor: str | Executor, workers: int, vtu: str | None):
+    """A function (tasks, done) -> rows per task, in task order, on ``executor``; ``done(i,
+    rows)`` is called as each task finishes. A process pool lives for the block (the study maps
+    three rounds on it) and never outlives the run: on every way out -- an error, Ctrl-C,
+    SIGTERM made an exception by the command line -- it is stopped before the exception goes on,
+    and each worker exits by itself when its parent is gone. A worker that dies (killed, out of
+    memory) is a RunError."""
+    if executor == "serial":
+        warm_up()
+        yield lambda todo, done: _in_order(todo, _run_one, done)
+        return
+    if executor != "processes":
+        yield lambda todo, done: _gathered(todo, lambda t: executor.submit(_run_one, t), done)
+        return
+    # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_start, initargs=(os.getpid(), vtu))
+
+    def submit(task: dict):
+        with _sigint_ignored():
+            return pool.submit(_run_one, task)
+
+    try:
+        yield lambda todo, done: _gathered(todo, submit, done)
+    except BrokenProcessPool:
+        _stop(pool)
+        raise RunError("a worker process died (killed, or out of memory): no results") from None
+    except BaseException:
+        _stop(pool)
+        raise
+    pool.shutdown()
+
+
+class _Sweep:
+    """The rounds of one run: each task's rows taken from the task cache when they are there,
+    computed otherwise and kept as soon as they are finished; progress reported as tasks end."""
+
+    def __init__(self, scenes: list[Scene], map_tasks, cache: Path | None, progress):
+        self.scenes = {sc.name: sc for sc in scenes}
+        self.map_tasks, self.cache, self.progress = map_tasks, cache, progress
+        self.version = (taskcache.code_version(code_hash(), plugins.hashes())
+                        if cache is not None else None)
+        self.total = self.done = self.reused = 0
+
+    def label(self, task: dict) -> str:
+        """A task as a progress line names it: scene, kernel, level, h (and role if not main)."""
+        sc = self.scenes[task["scene"]["name"]]
+        role = task.get("role", "main")
+        return (f"{sc.name} {task['kernel']} {task['level']} h={sc.levels[task['resolution']].h:g}"
+                + ("" if role == "main" else f" ({role})"))
+
+    def _key(self, task: dict) -> str | None:
+        if self.cache is None or task.get("vtu"):
+            return None
+        return taskcache.key(self.scenes[task["scene"]["name"]], task, self.version)
+
+    def _relabel(self, rows: list[dict], task: dict) -> list[dict]:
+        """Rows reused for a scene whose name or description changed carry its current ones."""
+        sc = self.scenes[task["scene"]["name"]]
+        current = {"scene": sc.name, "scene_hash": scene_hash(task["scene"])}
+        return [r | current for r in rows]
+
+    def __call__(self, todo: list[dict]) -> pd.DataFrame:
+        names = plugins.given()
+        todo = [t | {"plugins": names} for t in todo] if names else todo
+        keys = [self._key(t) for t in todo]
+        rows: list[list[dict] | None] = [None] * len(todo)
+        for i, k in enumerate(keys):
+            hit = taskcache.load(self.cache, k) if k is not None else None
+            if hit is not None:
+                rows[i] = self._relabel(hit, todo[i])
+        missing = [i for i, r in enumerate(rows) if r is None]
+        self.reused += len(todo) - len(missing)
+        self.total += len(todo)
+        self.done += len(todo) - len(missing)
+        labels = [self.label(todo[i]) for i in missing]
+        left = set(range(len(missing)))
+        self._report(labels[0] if labels else "")
+
+        def finished(j: int, got: list[dict]) -> None:
+            i = missing[j]
+            if keys[i] is not None:
+                taskcache.store(self.cache, keys[i], got)
+            self.done += 1
+            left.discard(j)
+            self._report(labels[min(left)] if left else "")
+
+        for i, got in zip(missing, self.map_tasks([todo[i] for i in missing], finished)):
+            rows[i] = got
+        return pd.DataFrame([r for task_rows in rows for r in task_rows])
+
+    def _report(self, at_hand: str) -> None:
+        if self.progress is not None:
+            self.progress(self.done, self.total, at_hand)
+
+
+def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
+        vtu: str | None = None, max_memory: int | None = None,
+        cache: str | Path | bool | None = None, progress=None) -> Study:
+    """Run one or more scenes: ``executor`` is "serial", "processes", any Executor or a
+    ``distributed.Client`` (its ``get_executor()``); ``vtu``, a folder, also writes the
+    particles with their operator values and errors (ParaView).
+
+    ``cache``: True (the user's cache folder, :func:`sphverify.cachedir.tasks`) or a folder
+    keeps each finished task's rows there and reuses them (:mod:`sphverify.taskcache`), so a
+    killed sweep resumes where it stopped; None (the default) computes everything. Kernels,
+    operators and treatments registered in Python rather than by a plugin module are not part
+    of the cache key: use no cache while changing them. ``progress(done, total, at_hand)`` is
+    called as tasks finish (``at_hand``: the first task not finished).
+
+    Nothing runs unless ``preflight`` passes; the process pool runs no more tasks at once than
+    fit in ``max_memory`` together. The cases of every scene are measured first; the flat ones
+    that need a companion measurement to be told apart (a discretisation floor from an
+    inconsistency) get it in a second round, the two-scale maps in a third, and the verdicts
+    are given on everything; the operator spectra (and heat runs) of the scenes that ask for
+    them come last (sphverify.stability)."""
+    scenes = scene if isinstance(scene, list) else [scene]
+    executor = _executor_of(executor)
+    workers = preflight(scenes, executor, max_memory)
+    for sc in scenes:       # solve each reference once, here, so that every task reads the cache
+        reference(sc)
+    folder = cachedir.tasks() if cache is True else Path(cache) if cache else None
+    todo = [t for sc in scenes for t in tasks(sc, vtu)]
+    with _mapper(executor, min(workers, len(todo)), vtu) as map_tasks:
+        sweep_ = _Sweep(scenes, map_tasks, folder, progress)
+        results = sweep_(todo)
+        orders = analysis.orders_table(results)
+        extra = companion_tasks(scenes, results, orders)
+        if extra:
+            results = pd.concat([results, sweep_(extra)], ignore_index=True)
+            orders = analysis.orders_table(results)
+        cells = [t for sc in scenes if sc.two_scale
+                 for t in twoscale.map_tasks(sc, results, orders,
+                                             get_kernel(sc.kernels[0]).support)]
+        if cells:
+            results = pd.concat([results, sweep_(cells)], ignore_index=True)
+        spectra, heat = _stability(scenes, map_tasks)   # a last round: the scenes that ask
+    provenance = results.groupby("scene")[["scene_hash", "code"]].first()
+    orders = orders.join(provenance, on="scene")
+    return Study([sc.name for sc in scenes], results, orders, sweep_.total, sweep_.reused,
+                 spectra, heat)
