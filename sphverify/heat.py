@@ -4,7 +4,7 @@ The semi-discrete problem on the fluid particles is
 
     du/dt = M u + c(t) + f(t),
 
-M u + c the treatment's Laplacian (``study.closure``, ``operators.assemble``, ``study.affine``;
+M u + c the treatment's Laplacian (``boundary.closure``, ``operators.assemble``, ``study.affine``;
 c carries the wall data at time t), f the source. The theta scheme
 
     (I - theta dt M) u^{n+1} = (I + (1 - theta) dt M) u^n + dt (theta b^{n+1} + (1 - theta) b^n),
@@ -189,7 +189,7 @@ def heat_row(setup: study.Setup, treatment: str, variant: str, space: SpaceTime,
     t0 = time.perf_counter()
     t = boundary.get_treatment(treatment)
     form = operators.get_operator("laplacian", variant)
-    blocks, maps = study.closure(t, setup, space.at(0.0), neumann)
+    blocks, maps = boundary.closure(t, setup, space.at(0.0), neumann)
     op = operators.assemble(form, blocks, setup.x)
     M, _ = study.affine(op, maps)
     n = len(setup.x)
@@ -198,7 +198,7 @@ def heat_row(setup: study.Setup, treatment: str, variant: str, space: SpaceTime,
 
     def data(time_: float) -> np.ndarray:
         snap = space.at(time_)
-        _, maps_t = study.closure(t, setup, snap, neumann)
+        _, maps_t = boundary.closure(t, setup, snap, neumann)
         c = study.evaluate(op, maps_t, np.zeros((len(setup.y), 1)), zero)[:, 0]
         return c + space.call(space.f, f_points, time_)
 

@@ -2,7 +2,7 @@
 
 Consistency (the error of an operator on a known field) is half of convergence; the other half
 is stability: a diffusion step u' = M u + c must not amplify. The operator on the fluid
-unknowns with a treatment folded in is the affine map ``M u + c`` (``study.closure``,
+unknowns with a treatment folded in is the affine map ``M u + c`` (``boundary.closure``,
 ``operators.assemble``, ``study.affine``); its spectrum decides:
 
 * ``max_real``: the largest real part of an eigenvalue. Positive: exp(t M) grows, and no
@@ -76,7 +76,7 @@ def _zero(dim: int, vector: bool) -> AnalyticField:
 
 
 def _affine(treatment, setup: study.Setup, form, field, neumann: bool):
-    blocks, maps = study.closure(treatment, setup, field, neumann)
+    blocks, maps = boundary.closure(treatment, setup, field, neumann)
     return study.affine(operators.assemble(form, blocks, setup.x), maps)
 
 

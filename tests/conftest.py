@@ -55,13 +55,8 @@ def scene_dict(dim: int = 1, **sections) -> dict:
 def close(setup: study.Setup, treatment: str, field: AnalyticField, neumann: bool = False):
     """(blocks, maps) of a treatment: the source blocks and the affine value maps onto them.
 
-    The one place that knows the internal split (``study.closure`` or, after the refactor,
-    ``study.source_blocks`` + ``study.value_maps``).
     """
-    t = boundary.get_treatment(treatment)
-    if hasattr(study, "closure"):
-        return study.closure(t, setup, field, neumann)
-    return study.source_blocks(t, setup), study.value_maps(t, setup, field, neumann)
+    return boundary.closure(boundary.get_treatment(treatment), setup, field, neumann)
 
 
 def operator_matrix(setup: study.Setup, treatment: str, operator: str, variant: str,

@@ -35,7 +35,7 @@ def _continuous_at(targets, h: float, treatment: str, kernel: str = "cubic") -> 
 def _error(treatment, operator, variant, u, targets, h):
     field = AnalyticField.from_text(u, 1)
     ctx = _continuous_at(targets, h, treatment)
-    blocks, maps = study.closure(boundary.get_treatment(treatment), ctx, field)
+    blocks, maps = boundary.closure(boundary.get_treatment(treatment), ctx, field)
     form = operators.get_operator(operator, variant)
     got = study.evaluate(operators.assemble(form, blocks, ctx.x), maps, field.value(ctx.y),
                          field.value(ctx.x))

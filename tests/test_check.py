@@ -47,7 +47,7 @@ def _values(scene, level, spacing: float = 1.0):
     spacing times ``spacing``)."""
     u = study.fields(scene)["scalar"]
     s = study.prepare(scene, "wendland-c4", level.h, level.eps * spacing)
-    blocks, maps = study.closure(boundary.get_treatment("shepard"), s, u, False)
+    blocks, maps = boundary.closure(boundary.get_treatment("shepard"), s, u, False)
     out = {}
     for (op, var), name in NAMES.items():
         assembled = operators.assemble(operators.get_operator(op, var), blocks, s.x)

@@ -24,8 +24,9 @@ def _continuous_error(scene, h, treatment, op, variant):
     field = study.fields(scene)["scalar"]
     t = boundary.get_treatment(treatment)
     form = operators.get_operator(op, variant)
-    got = study.evaluate(operators.assemble(form, study.source_blocks(t, s), s.x),
-                         study.value_maps(t, s, field, False), field.value(s.y), field.value(s.x))
+    got = study.evaluate(operators.assemble(form, boundary.source_blocks(t, s), s.x),
+                         boundary.value_maps(t, s, field, False), field.value(s.y),
+                         field.value(s.x))
     return s.x[:, 0], (got - form.exact(field, s.x))[:, 0]
 
 

@@ -22,7 +22,7 @@ def _defect(scene_dict: dict, level: int, treatment: str, op: str, variant: str,
     lv = scene.levels[level]
     s = study.prepare(scene, scene.kernels[0], lv.h, lv.eps)
     field = AnalyticField.from_text(scene_dict["field"]["v" if vector else "u"], scene.dim)
-    blocks, maps = study.closure(sv.boundary.get_treatment(treatment), s, field, False)
+    blocks, maps = sv.boundary.closure(sv.boundary.get_treatment(treatment), s, field, False)
     form = operators.get_operator(op, variant)
     assembled = operators.assemble(form, blocks, s.x)
     exact = form.exact(field, s.x).reshape(len(s.x), -1)

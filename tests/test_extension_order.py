@@ -29,7 +29,7 @@ def _jump_order(scene: dict, treatment: str) -> float:
     dev, scale = [], []
     for level in sc.levels:
         s = study.prepare(sc, "wendland-c4", level.h, level.eps)
-        d, _, u = smoothness.deviation(s, t, study.value_maps(t, s, field, conditions), field)
+        d, _, u = smoothness.deviation(s, t, boundary.value_maps(t, s, field, conditions), field)
         dev.append(d)
         scale.append(u)
     return smoothness.jump_order([lv.h for lv in sc.levels], dev, scale)[0]
@@ -187,7 +187,7 @@ def test_a_vector_extension_is_split_along_the_normal(make_scene_dict, kind, m_n
     rows = []
     for level in sc.levels:
         s = study.prepare(sc, "wendland-c4", level.h, level.eps)
-        maps = study.value_maps(t, s, field, boundary.Conditions.of(sc.field))
+        maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
         rows.append(smoothness.deviation(s, t, maps, field))
     dev, dev_t, scale = np.array(rows).T
     form = operators.get_operator("divergence", "standard")

@@ -56,13 +56,13 @@ def test_shepard_constant_and_corrected_linear_are_exact_on_the_hexagonal_lattic
         "study": {"operators": ["gradient/corrected"], "treatments": ["shepard"]}})
     s = study.prepare(scene, "wendland-c2", 0.1, 0.1 / 2.2)
     t = boundary.get_treatment("shepard")
-    blocks = study.source_blocks(t, s)
+    blocks = boundary.source_blocks(t, s)
     ones = np.ones((len(s.x), 1))
     interp = operators.assemble(operators.get_operator("interpolation", "plain"), blocks, s.x)
     np.testing.assert_allclose(interp.apply([ones], ones), 1.0, atol=1e-13)
     field = study.fields(scene)["scalar"]
     grad = operators.assemble(operators.get_operator("gradient", "corrected"), blocks, s.x)
-    got = study.evaluate(grad, study.value_maps(t, s, field, False), field.value(s.x))
+    got = study.evaluate(grad, boundary.value_maps(t, s, field, False), field.value(s.x))
     np.testing.assert_allclose(got, np.tile([3.0, -1.0], (len(s.x), 1)), atol=1e-11)
     assert s.band.sum() > 0
 

@@ -132,7 +132,7 @@ def test_pair_values_are_in_the_matrix_view(make_scene_dict, matrix):
     s = study.prepare(scene, "wendland-c2", lv.h, lv.eps)
     u = AnalyticField.from_text(scene.field["u"], 2)
     M, c = matrix(s, "takeda", "laplacian", "morris", u)
-    blocks, maps = study.closure(boundary.get_treatment("takeda"), s, u)
+    blocks, maps = boundary.closure(boundary.get_treatment("takeda"), s, u)
     form = sv.operators.get_operator("laplacian", "morris")
     direct = study.evaluate(study.assemble(form, s, blocks), maps, u.value(s.y))[:, 0]
     np.testing.assert_allclose(M @ u.value(s.x)[:, 0] + c, direct, rtol=1e-12,

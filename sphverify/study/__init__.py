@@ -13,7 +13,7 @@ with the task cache).
 """
 
 from .. import analysis
-from .closure import affine, assemble, closure, evaluate, source_blocks, value_maps
+from .closure import affine, assemble, evaluate
 from .level import Setup, fields, has_interior, prepare, quadrature_cells, reference
 from .measure import TIMINGS, median_seconds, run_task, warm_up
 from .rounds import COMPANION_PAIRS, companion_tasks, tasks
@@ -24,5 +24,5 @@ NORMS = analysis.NORMS
 
 __all__ = ["Study", "RunError", "tasks", "run_task", "preflight", "run", "REGIONS", "NORMS",
            "Setup", "prepare", "has_interior", "quadrature_cells", "reference", "fields",
-           "source_blocks", "value_maps", "closure", "assemble", "evaluate", "affine",
+           "assemble", "evaluate", "affine",
            "TIMINGS", "median_seconds", "warm_up", "COMPANION_PAIRS", "companion_tasks"]

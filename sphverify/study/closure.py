@@ -1,7 +1,6 @@
-"""A treatment's operator on a level: the source blocks it sums over, the affine value maps onto
-them, the operator assembled on the blocks, evaluated, and as the matrix M u + c (for stability).
-Thin names over ``boundary`` and ``operators`` for what every measurement and the stability
-analysis do the same way.
+"""A treatment's operator on a level, from its closure (``boundary.closure``: the source blocks it
+sums over and the affine value maps onto them): assembled with what the level supplies, evaluated,
+and as the matrix M u + c (for stability).
 """
 
 from __future__ import annotations
@@ -9,34 +8,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .. import boundary, operators
+from .. import operators
 from ..boundary.values import as_maps, settle
 from .level import Setup
-
-
-def source_blocks(treatment: boundary.Treatment, s: Setup,
-                  conditions: boundary.Conditions | bool = False) -> list[operators.Block]:
-    """The blocks a treatment sums over (``boundary.source_blocks``): the fluid, the periodic
-    images, and its ghosts, dummy layer or wall nodes if any; every row divided by gamma_i when
-    it renormalises. Treatments that close the support alike share these blocks (and so the
-    assembled operators)."""
-    return boundary.source_blocks(treatment, s, conditions)
-
-
-def value_maps(treatment: boundary.Treatment, s: Setup, field,
-               conditions: boundary.Conditions | bool = False):
-    """The affine maps u_b = P_b u + a_b from the fluid values onto each block's sources
-    (``boundary.value_maps``); ``conditions``: the walls' kinds of data (True: Neumann data on
-    every wall)."""
-    return boundary.value_maps(treatment, s, field, conditions)
-
-
-def closure(treatment: boundary.Treatment, s: Setup, field,
-            conditions: boundary.Conditions | bool = False):
-    """(blocks, maps): the source blocks a treatment sums over and the affine value maps
-    u_b = P_b u + a_b onto them -- with ``operators.assemble`` and :func:`affine`, the
-    treatment's operator on the fluid unknowns, M u + c."""
-    return boundary.closure(treatment, s, field, conditions)
 
 
 def assemble(form: operators.OperatorForm, s: Setup, blocks: list[operators.Block], maps=None,

@@ -18,7 +18,7 @@ from ..fields import AnalyticField, NonFiniteError, require_finite
 from ..paths import slug
 from ..provenance import code_hash, scene_hash
 from ..scene import Scene, scene_from_dict
-from .closure import assemble, evaluate, source_blocks, value_maps
+from .closure import assemble, evaluate
 from .level import Setup, fields, prepare
 
 
@@ -107,7 +107,7 @@ def _ref_errors(field, s: Setup, op: operators.Assembled, treatment: boundary.Tr
     e = np.zeros(len(s.x)) if extra is None else extra
     if hasattr(field, "error_field"):
         err = field.error_field()
-        carried = evaluate(op, value_maps(treatment, s, err, conditions), err.value(s.y),
+        carried = evaluate(op, boundary.value_maps(treatment, s, err, conditions), err.value(s.y),
                            err.value(s.x))
         e = e + field.ref_err(s.x, quantity) + np.linalg.norm(carried, axis=1)
     return {f"ref_err_{r}": float(e[m].max()) if m.any() else float("nan")
@@ -133,7 +133,7 @@ def _extension(treatment: boundary.Treatment, s: Setup, field, conditions: bound
     if not treatment.ghosts or not isinstance(smooth, AnalyticField):
         return {"ext_dev": float("nan"), "ext_dev_t": float("nan"), "ext_scale": float("nan")}
     if smooth is not field or maps is None:
-        maps = value_maps(treatment, s, smooth, conditions)
+        maps = boundary.value_maps(treatment, s, smooth, conditions)
     dev, dev_t, scale = smoothness.deviation(s, treatment, as_maps(maps), smooth)
     return {"ext_dev": dev, "ext_dev_t": dev_t, "ext_scale": scale}
 
@@ -150,11 +150,11 @@ def _values(form, treatment, s: Setup, field, conditions: boundary.Conditions,
     closing = treatment.closing + ((conditions.scalar, tuple(sorted(conditions.walls.items())))
                                    if "wall" in treatment.sources else ())
     if closing not in blocks:
-        blocks[closing] = source_blocks(treatment, s, conditions)
+        blocks[closing] = boundary.source_blocks(treatment, s, conditions)
     key = closing
     if "values" in form.params:     # a form that depends on the values: this treatment's own
         if form.acts_on not in maps:
-            maps[form.acts_on] = value_maps(treatment, s, field, conditions)
+            maps[form.acts_on] = boundary.value_maps(treatment, s, field, conditions)
         key = closing + (treatment.name,)
     if (key, form) not in ops:
         ops[(key, form)] = (assemble(form, s, blocks[closing], maps.get(form.acts_on), field),
@@ -162,7 +162,7 @@ def _values(form, treatment, s: Setup, field, conditions: boundary.Conditions,
     op, t_assemble = ops[(key, form)]
     t1 = time.perf_counter()
     if form.acts_on not in maps:
-        maps[form.acts_on] = value_maps(treatment, s, field, conditions)
+        maps[form.acts_on] = boundary.value_maps(treatment, s, field, conditions)
     got = evaluate(op, maps[form.acts_on], field.value(s.y), field.value(s.x))
     return got, op, t_assemble, time.perf_counter() - t1
 
