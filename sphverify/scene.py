@@ -520,7 +520,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                  f"unknown treatment '{t}' (valid: {', '.join(sorted(boundary.TREATMENTS))})")
         why = boundary.refusal(boundary.TREATMENTS[t], domain["kind"], dim,
                                [operators.OPERATORS[k] for k in ops],
-                               "continuous" in formulations)
+                               "continuous" in formulations, domain.get("periodic", ()))
         if why:
             fail(f"study.treatments[{i}]", f"'{t}' {why}")
         if boundary.TREATMENTS[t].needs_walls == periodic_all:

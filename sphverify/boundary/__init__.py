@@ -34,6 +34,7 @@ from . import values as _values
 from .conditions import Conditions
 from .context import Context
 from .mirror import extension
+from .walls import slab
 
 __all__ = ["Treatment", "TREATMENTS", "register_treatment", "get_treatment", "source_blocks",
            "value_maps", "closure", "extension", "refusal", "Context", "Conditions", "SOURCES"]
@@ -114,9 +115,11 @@ def get_treatment(name: str) -> Treatment:
             f"unknown treatment '{name}' (valid: {', '.join(sorted(TREATMENTS))})") from None
 
 
-def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool) -> str | None:
-    """Why ``t`` cannot run on a domain of ``kind`` in ``dim`` dimensions with the operator
-    ``forms`` (and the continuous level, ``continuous``), or None."""
+def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool,
+            periodic=()) -> str | None:
+    """Why ``t`` cannot run on a domain of ``kind`` in ``dim`` dimensions (``periodic``: its
+    flags per axis, a box's) with the operator ``forms`` (and the continuous level,
+    ``continuous``), or None."""
     box, known = kind in domains.BOX_KINDS, domains.get_domain(kind).known_walls
     if t.ghosts and not known:
         walled = ", ".join(k for k, d in domains.DOMAINS.items() if d.known_walls)
@@ -125,8 +128,10 @@ def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool) -> str |
     if t.ghosts and not box and dim == 3:
         return "mirror images and dummy layers are built for boxes, and for 2-D curved and " \
                "polygonal walls"
-    if ("wall" in t.sources or t.renormalise == "analytic") and dim == 3:
-        return "the boundary quadrature and the exact gamma are built in 1-D and 2-D"
+    if ("wall" in t.sources or t.renormalise == "analytic") and dim == 3 and not (
+            box and slab(periodic)):
+        return "the boundary quadrature and the exact gamma are built in 1-D, 2-D and on 3-D " \
+               "slabs (a box walled on one axis, periodic on the other two)"
     if "wall" in t.sources and not known:
         return "the boundary quadrature needs walls that are flat faces, polygon edges or circles"
     if t.renormalise:

@@ -59,7 +59,8 @@ class Conditions:
 
     def kinds(self, walls: np.ndarray, vector: bool) -> np.ndarray:
         """``kind`` for an array of wall names."""
-        return np.array([self.kind(w, vector) for w in walls], dtype=object)
+        names, which = np.unique(np.asarray(walls, dtype=str), return_inverse=True)
+        return np.array([self.kind(w, vector) for w in names], dtype=object)[which.ravel()]
 
     @property
     def neumann(self) -> bool:

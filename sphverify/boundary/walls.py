@@ -7,7 +7,12 @@ kernel (r = k h, k = 1, 2, ...: every built-in kernel is a polynomial or smooth 
 each panel gets an 8-point Gauss-Legendre rule (in arc length on a flat wall, in angle on a
 circle). So the integrals are exact to ~1e-12 on flat walls and circles alike for smooth data,
 with no node where the target cannot see it. In 1-D the walls are points (the integral is the
-value there). 3-D walls: not built (a scene asking for them is refused).
+value there). In 3-D the walls of a slab (a box walled on one axis, periodic on the other two:
+``slab``) are infinite planes: the disc within the support around the target's foot is
+integrated in polar coordinates, the radius split at the knots' circles sqrt((k h)^2 - d^2) and
+graded towards the foot (8-point Gauss-Legendre per panel), the angle by the 16-point midpoint
+rule (exponentially accurate for a smooth periodic integrand). Other 3-D walls (faces cut by
+edges): not built (a scene asking for them is refused).
 
 **Exact gamma.** In 1-D gamma(x) = H(x - lo) - H(x - hi), H(t) = int_-inf^t W. In 2-D
 gamma(x) = int_0^(R h) W_h(r) 2 pi r sigma(x, r) dr, where sigma is the fraction of the circle of
@@ -16,6 +21,12 @@ its line (or the circle's own intersection angles), so the arcs between the cros
 wholly inside or outside and sigma is exact; the r-integral is split at the knots, at the walls'
 distances and at the corners' (where sigma has a square-root or a kink) and each panel is mapped
 by r = a + (b - a)(1 - cos pi t)/2, which makes the square-root ends smooth, with 16 Gauss points.
+In a 3-D slab the sphere of radius r around x is cut by each wall plane at distance d < r into
+a cap of area fraction (1 - d/r)/2 (Archimedes' hat-box theorem), and the caps of the two
+parallel walls are disjoint, so sigma(r) = 1 - sum_walls (1 - min(d/r, 1))/2 and
+gamma(x) = int_0^(R h) W_h(r) 4 pi r^2 sigma(r) dr, split at the knots and at the walls'
+distances; r^2 sigma is a polynomial of r on each panel, so 16 Gauss points integrate it exactly
+for the polynomial kernels.
 """
 
 from __future__ import annotations
@@ -27,10 +38,17 @@ import numpy as np
 from ..geometry import Box, Polygon, Sphere
 from ..neighbors import INDEX, Pairs
 
-__all__ = ["WallNodes", "wall_nodes", "exact_gamma", "pieces"]
+__all__ = ["WallNodes", "wall_nodes", "exact_gamma", "pieces", "slab"]
 
 _G8 = np.polynomial.legendre.leggauss(8)
 _G16 = np.polynomial.legendre.leggauss(16)
+_ANGLES = 16                     # midpoint rule in the angle around a 3-D target's foot
+
+
+def slab(periodic) -> bool:
+    """True for a 3-D box walled on one axis only (the other two periodic): the 3-D walls the
+    boundary quadrature and the exact gamma are built for."""
+    return len(periodic) == 3 and sum(not p for p in periodic) == 1
 
 
 @dataclass(frozen=True)
@@ -162,6 +180,27 @@ def _circle_nodes(c: Sphere, x: np.ndarray, reach: float, knots: np.ndarray):
     return idx, np.asarray(c.center) + R0 * e, w * R0, c.sign * e
 
 
+def _plane_nodes(face, x: np.ndarray, reach: float, knots: np.ndarray):
+    """Nodes on an infinite wall plane of a 3-D slab for targets x: (target index, positions
+    (m, P, 3), areas (m, P)), polar around each target's foot (module docstring)."""
+    d = face.distance(x)
+    idx = np.flatnonzero(d < reach)
+    d = d[idx]
+    top = np.sqrt(reach**2 - d**2)
+    k = np.sqrt(np.maximum(knots[None, :] ** 2 - d[:, None] ** 2, 0.0))
+    grade = _graded(d, reach) if len(idx) else np.zeros((0, 1))
+    rho, w = _panels(np.zeros(len(idx)), top, np.concatenate([k, grade], axis=1), _G8)
+    theta = 2.0 * np.pi * (np.arange(_ANGLES) + 0.5) / _ANGLES
+    a, b = [k for k in range(3) if k != face.axis]
+    pos = np.repeat(face.foot(x[idx])[:, None, None, :], _ANGLES, axis=2)
+    pos = np.repeat(pos, rho.shape[1], axis=1)
+    pos[..., a] += rho[..., None] * np.cos(theta)
+    pos[..., b] += rho[..., None] * np.sin(theta)
+    area = np.repeat((w * rho)[..., None] * (2.0 * np.pi / _ANGLES), _ANGLES, axis=2)
+    shape = (len(idx), rho.shape[1] * _ANGLES)
+    return idx, pos.reshape(shape + (3,)), area.reshape(shape)
+
+
 def wall_nodes(domain, x: np.ndarray, kernel, h: float) -> WallNodes:
     """The per-target boundary quadrature of the targets ``x`` (module docstring)."""
     dim = x.shape[1]
@@ -189,8 +228,18 @@ def wall_nodes(domain, x: np.ndarray, kernel, h: float) -> WallNodes:
             area.append(w[keep])
             normals.append(nrm[keep])
             names.append(np.full(int(counts.sum()), piece.name, dtype=object))
+    elif slab(domain.periodic):
+        knots = _knots(kernel, h)
+        rows, ys, area, normals, names = [], [], [], [], []
+        for face in domain.walls:
+            idx, pos, w = _plane_nodes(face, x, reach, knots)
+            rows.append(np.repeat(idx, pos.shape[1]))
+            ys.append(pos.reshape(-1, 3))
+            area.append(w.ravel())
+            normals.append(face.normal(w.size, 3))
+            names.append(np.full(w.size, face.name, dtype=object))
     else:
-        raise NotImplementedError("boundary quadrature on 3-D walls is not built")
+        raise NotImplementedError("boundary quadrature on 3-D walls is built for slabs only")
     rows = np.concatenate(rows).astype(np.int64)
     order = np.argsort(rows, kind="stable")
     y = np.concatenate(ys)[order]
@@ -265,14 +314,28 @@ def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
             return 0.5 + np.sign(t) * _mass_1d(kernel, np.minimum(np.abs(t), reach), h)
         gamma[near] = H(xs[:, 0] - domain.lo[0]) - H(xs[:, 0] - domain.hi[0])
         return gamma
+    if x.shape[1] == 3 and slab(domain.periodic):
+        gamma[near] = _gamma_slab(domain, xs, kernel, h, reach)
+        return gamma
     if x.shape[1] != 2:
-        raise NotImplementedError("the exact Shepard factor is built in 1-D and 2-D")
+        raise NotImplementedError("the exact Shepard factor is built in 1-D, 2-D and 3-D slabs")
     order = np.lexsort((xs[:, 1] // reach, xs[:, 0] // reach))   # nearby targets together
     out = np.empty(len(xs))
     for chunk in np.array_split(order, max(1, len(xs) // 256)):
         out[chunk] = _gamma_2d(domain, xs[chunk], kernel, h, reach)
     gamma[near] = out
     return gamma
+
+
+def _gamma_slab(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.ndarray:
+    """gamma at targets ``xs`` of a 3-D slab: the sphere-cap fractions (module docstring)."""
+    dist = np.stack([f.distance(xs) for f in domain.walls], axis=1)       # (n, 2)
+    knots = np.broadcast_to(_knots(kernel, h), (len(xs), len(_knots(kernel, h))))
+    r, dr = _panels(np.zeros(len(xs)), np.full(len(xs), reach),
+                    np.concatenate([knots, dist], axis=1), _G16)
+    cut = np.minimum(dist[:, None, :] / np.maximum(r[..., None], 1e-300), 1.0)
+    sigma = 1.0 - np.sum(0.5 * (1.0 - cut), axis=-1)
+    return np.sum(kernel.value(r, h, 3) * 4.0 * np.pi * r**2 * sigma * dr, axis=1)
 
 
 def _gamma_2d(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.ndarray:
