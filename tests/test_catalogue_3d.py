@@ -1,0 +1,203 @@
+"""The treatment catalogue in 3-D (docs/theory.md §4.17): the slab's exact gamma and wall
+quadrature against scipy, exact identities of the treatments on 3-D particle sets, the exact-gamma
+interpolation trap against its Euler-Maclaurin prediction, a few band orders of a small slab
+against §4.10, and the region growth behind catalogue-box3d's interior tolerances (§2.7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomllib
+from scipy import integrate
+
+import sphverify as sv
+from sphverify import study
+from sphverify.boundary.walls import exact_gamma, wall_nodes
+from sphverify.fields import AnalyticField
+from sphverify.geometry import Box
+from sphverify.kernels import get_kernel
+from sphverify.scene import SceneError
+
+ROOT = Path(__file__).resolve().parents[1]
+U_SLAB = "exp(0.9*z) + sin(2*z + 0.3)"      # u, u', u'', u''' nonzero at z = 0 and z = 0.6
+SLAB = {"kind": "box", "bounds": [[0.0, 0.24], [0.0, 0.24], [0.0, 0.6]],
+        "periodic": [True, True, False]}
+KERNEL = get_kernel("wendland-c4")
+
+
+def _w(r: float) -> float:
+    return float(KERNEL.value(np.array([r]), 1.0, 3)[0])
+
+
+def _marginal(q: float) -> float:
+    """The 3-D kernel's marginal across a plane (h = 1): 2 pi int_|q|^R W(r) r dr (§4.1)."""
+    return 2 * np.pi * integrate.quad(lambda r: _w(r) * r, abs(q), KERNEL.radius_scale)[0]
+
+
+def _slab_scene(make_scene_dict, treatments, operators, h, **field):
+    return sv.scene_from_dict(make_scene_dict(
+        3, domain=SLAB, field={"u": U_SLAB, **field},
+        discretization={"kernels": ["wendland-c4"], "h": h, "h_over_eps": 3.0},
+        study={"operators": operators, "treatments": treatments}))
+
+
+# --- the slab's exact gamma and wall quadrature (§4.17) ---------------------------------------
+def test_exact_gamma_on_a_slab_is_the_marginal_kernels_mass():
+    """gamma(s) = 1/2 + int_0^s W_bar, by scipy quadrature of the marginal, near either wall."""
+    h = 0.1
+    box = Box((0.0, 0.0, 0.0), (0.24, 0.24, 0.6), (True, True, False))
+    z = np.array([0.0, 0.01, 0.05, 0.1, 0.15, 0.19, 0.3, 0.55])
+    x = np.stack([np.full_like(z, 0.1), np.full_like(z, 0.05), z], axis=1)
+    got = exact_gamma(box, x, KERNEL, h)
+    d = np.minimum(z, 0.6 - z) / h
+    want = [0.5 + integrate.quad(_marginal, 0.0, min(s, 2.0))[0] for s in d]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_wall_quadrature_on_a_plane_integrates_a_smooth_trace():
+    """oint f W_h dS over both walls of the slab, for f varying along the wall, against
+    scipy's dblquad on the support's square (to 1e-9 relative)."""
+    h = 0.1
+    box = Box((0.0, 0.0, 0.0), (0.24, 0.24, 0.6), (True, True, False))
+    x = np.array([[0.1, 0.05, 0.01], [0.2, 0.1, 0.12], [0.03, 0.2, 0.55]])
+    nodes = wall_nodes(box, x, KERNEL, h)
+    rows = np.repeat(np.arange(len(x)), np.diff(nodes.pairs.indptr))
+    trace = np.cos(7 * nodes.y[:, 0]) * np.exp(nodes.y[:, 1])
+    r = np.linalg.norm(x[rows] - nodes.y, axis=1)
+    got = np.bincount(rows, nodes.area * KERNEL.value(r, h, 3) * trace, minlength=len(x))
+    reach = KERNEL.support(h)
+    for i, (a, b, z) in enumerate(x):
+        d = min(z, 0.6 - z)
+
+        def f(q, p, a=a, b=b, d=d):
+            return (KERNEL.value(np.array([np.sqrt(d**2 + (p - a)**2 + (q - b)**2)]), h, 3)[0]
+                    * np.cos(7 * p) * np.exp(q))
+        want = integrate.dblquad(f, a - reach, a + reach, b - reach, b + reach,
+                                 epsabs=1e-13)[0]
+        assert got[i] == pytest.approx(want, rel=1e-9)
+
+
+def test_boundary_integrals_on_a_walled_box_are_refused_in_one_line(make_scene_dict):
+    """A 3-D box walled on more than one axis has faces cut by edges: not built."""
+    d = make_scene_dict(3, discretization={"h": [0.25, 0.2], "h_over_eps": 2.0},
+                        study={"treatments": ["boundary-integral"]})
+    with pytest.raises(SceneError) as info:
+        sv.scene_from_dict(d)
+    assert "slabs" in str(info.value) and "\n" not in str(info.value)
+
+
+# --- exact identities on 3-D particle sets ----------------------------------------------------
+@pytest.fixture(scope="module")
+def slab_level(make_scene_dict):
+    sc = _slab_scene(make_scene_dict, ["shepard"], ["interpolation"], [0.12, 0.09])
+    return study.prepare(sc, "wendland-c4", 0.09, 0.03)
+
+
+@pytest.mark.parametrize("treatment", ["shepard", "boundary-integral", "takeda-gamma"])
+def test_shepard_interpolation_of_a_constant_is_one(slab_level, evaluate, treatment):
+    """Divided by the discrete gamma, the interpolation of u = 1 is 1 to round-off, in the band
+    as inside."""
+    got = evaluate(slab_level, treatment, "interpolation", "plain",
+                   AnalyticField.from_text("1 + 0*z", 3))[:, 0]
+    np.testing.assert_allclose(got, 1.0, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("treatment", ["truncation", "shepard", "boundary-integral",
+                                       "boundary-integral-analytic", "usaw",
+                                       "ghost-antisymmetric", "ghost-condition", "takeda",
+                                       "takeda-gamma", "marrone2011"])
+def test_corrected_gradient_is_exact_on_a_linear_field(slab_level, evaluate, treatment):
+    """Bonet-Lok on truncated support (§4.3 adjustment 4), with the boundary integrals' wall term
+    in its moment, and on the extensions that reproduce a linear field (the odd mirror, Takeda's
+    chord, Marrone's linear MLS): the gradient of 2 - 3 z is (0, 0, -3) to round-off."""
+    got = evaluate(slab_level, treatment, "gradient", "corrected",
+                   AnalyticField.from_text("2 - 3*z", 3))
+    np.testing.assert_allclose(got, np.broadcast_to([0.0, 0.0, -3.0], got.shape), rtol=0,
+                               atol=1e-10)
+
+
+def test_corrected_gradient_with_truncation_at_the_edges_and_corners_of_a_box(make_scene_dict,
+                                                                             evaluate):
+    """The unit cube walled on every face (edges, corners): truncated Bonet-Lok is exact on a
+    linear field of all three coordinates."""
+    sc = sv.scene_from_dict(make_scene_dict(
+        3, discretization={"kernels": ["wendland-c4"], "h": [0.25, 0.2], "h_over_eps": 2.0}))
+    s = study.prepare(sc, "wendland-c4", 0.2, 0.1)
+    got = evaluate(s, "truncation", "gradient", "corrected",
+                   AnalyticField.from_text("1 + 0.5*x - 2*y + 3*z", 3))
+    np.testing.assert_allclose(got, np.broadcast_to([0.5, -2.0, 3.0], got.shape), rtol=0,
+                               atol=1e-10)
+
+
+def test_exact_gamma_interpolation_trap_matches_euler_maclaurin(make_scene_dict, evaluate):
+    """§4.17: divided by the exact gamma, the interpolation of the first rows differs from the
+    Shepard one by u (eps/h)^2 2 pi s W(s) / (24 gamma(s)) (the midpoint trap of §5.1 with the
+    3-D marginal): within 8 % at h = 0.06, h/eps = 3, at s = 1/6 and 1/2 on both walls."""
+    sc = _slab_scene(make_scene_dict, ["shepard"], ["interpolation"], [0.12, 0.06])
+    h, eps = 0.06, 0.02
+    s = study.prepare(sc, "wendland-c4", h, eps)
+    field = AnalyticField.from_text(U_SLAB, 3)
+    shep = evaluate(s, "shepard", "interpolation", "plain", field)[:, 0]
+    exact = evaluate(s, "boundary-integral-analytic", "interpolation", "plain", field)[:, 0]
+    z = s.x[:, 2]
+    for zz in (eps / 2, 3 * eps / 2, 0.6 - eps / 2, 0.6 - 3 * eps / 2):
+        row = np.isclose(z, zz)
+        d = min(zz, 0.6 - zz) / h
+        gamma = 0.5 + integrate.quad(_marginal, 0.0, d)[0]
+        trap = shep[row].mean() * (eps / h) ** 2 * 2 * np.pi * d * _w(d) / (24 * gamma)
+        np.testing.assert_allclose(exact[row] - shep[row], trap, rtol=0.08)
+
+
+# --- band orders of a small slab (§4.10, §4.17) ------------------------------------------------
+BAND = [   # (treatment, operator, variant, order, tol), theory §4.10 at a fixed ratio
+    ("ghost-antisymmetric", "interpolation", "plain", 2.0, 0.3),
+    ("shepard", "interpolation", "plain", 1.0, 0.15),
+    ("ghost-antisymmetric", "gradient", "standard", 1.0, 0.15),
+    ("shepard", "gradient", "standard", -1.0, 0.15),
+    ("boundary-integral", "gradient", "corrected", 1.0, 0.15),
+    ("takeda", "interpolation", "plain", 2.0, 0.3),
+    ("ghost-constant", "laplacian", "morris", -1.0, 0.15),
+    ("takeda-gamma", "laplacian", "morris", 1.0, 0.15),
+]
+
+
+@pytest.fixture(scope="module")
+def small_slab(make_scene_dict):
+    sc = _slab_scene(make_scene_dict, sorted({b[0] for b in BAND}),
+                     ["interpolation", "gradient/standard", "gradient/corrected",
+                      "laplacian/morris"], [0.12, 0.09, 0.072])
+    return sv.run(sc).orders
+
+
+@pytest.mark.parametrize("treatment,operator,variant,order,tol", BAND,
+                         ids=[f"{b[0]}-{b[1]}-{b[2]}" for b in BAND])
+def test_band_orders_of_a_small_slab(small_slab, pick, treatment, operator, variant, order, tol):
+    row = pick(small_slab, treatment, operator, variant)
+    assert row.verdict in ("consistent", "divergent"), row.verdict
+    assert row.order == pytest.approx(order, abs=tol)
+
+
+# --- the interior tolerances of catalogue-box3d (§2.7) ---------------------------------------
+def test_interior_tolerances_cover_the_region_growth():
+    """Each interior entry of catalogue-box3d has tol in [0.15 + delta, max(0.3, 0.15 + delta +
+    0.05)], delta the growth of max |D u| over the interior z in (R h, 0.6 - R h) across the fit
+    window (u'' interpolation, u''' gradients, u'''' Morris)."""
+    sc = sv.load_scene(ROOT / "reference" / "scenes" / "catalogue-box3d.toml")
+    hs = [lv.h for lv in sc.levels][-3:]
+    reach = KERNEL.radius_scale
+    derivs = {"interpolation": lambda z: 0.81 * np.exp(0.9 * z) - 4 * np.sin(2 * z + 0.3),
+              "gradient": lambda z: 0.729 * np.exp(0.9 * z) - 8 * np.cos(2 * z + 0.3),
+              "laplacian": lambda z: 0.6561 * np.exp(0.9 * z) + 16 * np.sin(2 * z + 0.3)}
+    with open(ROOT / "reference" / "expected.toml", "rb") as f:
+        entries = [e for e in tomllib.load(f)["expect"]
+                   if e["scene"] == "catalogue-box3d" and e["region"] == "interior"]
+    assert entries
+    for e in entries:
+        ops = e["operator"] if isinstance(e["operator"], list) else [e["operator"]]
+        for op in ops:
+            c = [np.abs(derivs[op](np.linspace(reach * h, 0.6 - reach * h, 4001))).max()
+                 for h in (hs[0], hs[-1])]
+            delta = np.log(c[1] / c[0]) / np.log(hs[0] / hs[-1])
+            assert 0.15 + delta <= e["tol"] <= max(0.3, 0.15 + delta + 0.05), (op, delta)
