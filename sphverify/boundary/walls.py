@@ -302,7 +302,7 @@ def _sigma(domain, walls: list, x: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
-    """gamma(x) = int_Omega W_h(x - y) dy at the targets (module docstring); 1-D and 2-D."""
+    """gamma(x) = int_Omega W_h(x - y) dy at the targets (module docstring); 1-D, 2-D, 3-D slabs."""
     reach = kernel.support(h)
     gamma = np.ones(len(x))
     near = domain.wall_distance(x) < reach
