@@ -15,7 +15,8 @@ import numpy as np
 
 from .geometry import Ball, Box
 
-__all__ = ["ParticleSet", "LATTICES", "fill", "quadrature", "layer", "polar"]
+__all__ = ["ParticleSet", "LATTICES", "fill", "quadrature", "polar_quadrature", "layer",
+           "polar_layer", "polar"]
 
 
 @dataclass(frozen=True)
@@ -136,11 +137,16 @@ def fill(domain, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
     return ParticleSet(x, np.full(len(x), eps ** len(lo)), (eps,) * len(lo))
 
 
-def quadrature(box: Box, spacing: float, order: int = 3) -> ParticleSet:
+def quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
     """Gauss-Legendre nodes and weights of ``order`` points per axis in each cell of a grid of
-    ~``spacing`` aligned with the box: the sources of the continuous formulation (the integral
-    of the seed's "continuous SPH", evaluated by quadrature). Cells end exactly at the walls,
-    so an integrand cut at a wall is integrated without a kink inside a cell."""
+    ~``spacing`` aligned with the walls: the sources of the continuous formulation (the integral
+    of the seed's "continuous SPH", evaluated by quadrature). A box gets cells aligned with its
+    axes, a disc or an annulus polar cells (:func:`polar_quadrature`); either way the cells end
+    exactly at the walls, so an integrand cut at a wall is integrated without a kink inside a
+    cell."""
+    if not isinstance(domain, Box):
+        return polar_quadrature(domain, spacing, order)
+    box = domain
     counts, dx = _cells(box, spacing)
     g, gw = np.polynomial.legendre.leggauss(order)
     axes, weights = [], []
@@ -151,6 +157,54 @@ def quadrature(box: Box, spacing: float, order: int = 3) -> ParticleSet:
     x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
     w = np.prod(np.stack([a.ravel() for a in np.meshgrid(*weights, indexing="ij")]), axis=0)
     return ParticleSet(x, w, tuple(dx))
+
+
+MIN_SECTORS = 8     # angular cells of the polar quadrature's innermost rings (a disc's centre)
+
+
+def _annular_cells(center, edges: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights of the polar cells between the consecutive radii
+    ``edges``: the ring [a, b] split into N = max(MIN_SECTORS, round(2 pi (a + b)/2 / (b - a)))
+    equal sectors (cells about as wide along the ring as across it), ``order`` nodes per cell in
+    r and in theta, weights r dr dtheta. The r rule carries the Jacobian r: a polynomial of degree
+    p in (x, y) is r^(p+1) times a trigonometric polynomial of degree p in theta, integrated
+    exactly in r for p <= 2 order - 2; over a whole ring the sectors' offsets are the N-th roots
+    of unity, so every cos k theta, sin k theta with 0 < k < N sums to zero exactly."""
+    g, gw = np.polynomial.legendre.leggauss(order)
+    pts, wts = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        n = max(MIN_SECTORS, int(round(np.pi * (a + b) / (b - a))))
+        r = a + 0.5 * (b - a) * (g + 1.0)
+        dtheta = 2.0 * np.pi / n
+        theta = (np.arange(n)[:, None] * dtheta + 0.5 * dtheta * (g + 1.0)).ravel()
+        rr, tt = np.meshgrid(r, theta, indexing="ij")
+        wr, wt = np.meshgrid(0.5 * (b - a) * gw * r, np.tile(0.5 * dtheta * gw, n),
+                             indexing="ij")
+        pts.append(np.asarray(center) + np.stack([rr.ravel() * np.cos(tt.ravel()),
+                                                  rr.ravel() * np.sin(tt.ravel())], axis=1))
+        wts.append((wr * wt).ravel())
+    if not pts:
+        return np.zeros((0, 2)), np.zeros(0)
+    return np.concatenate(pts), np.concatenate(wts)
+
+
+def polar_quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
+    """The Gauss quadrature of a disc or an annulus (``order`` points per cell and axis): rings
+    of radial width dr = width / round(width / spacing) from the inner wall (or the centre) to the
+    outer one, so that both walls are cell edges (and, with ``spacing`` = dr_lattice / (2m), every
+    ring of the ``polar`` lattice too), each split into sectors (:func:`_annular_cells`).
+
+    A disc's innermost ring [0, dr] is a fan of MIN_SECTORS sectors with their apex at the centre
+    -- the collapsed (Duffy) rule: the polar map of a rectangle is smooth, so a smooth integrand
+    stays smooth in (r, theta), the Jacobian r is one more power of r for the Gauss rule in r, and
+    no node sits at the centre, where the map degenerates."""
+    if domain.dim != 2:
+        raise ValueError("the polar quadrature is built for the 2-D disc and the annulus")
+    inner, outer, dr = _ring_spacing(domain, spacing)
+    edges = inner + dr * np.arange(round((outer - inner) / dr) + 1)
+    edges[-1] = outer
+    x, w = _annular_cells(domain.center, edges, order)
+    return ParticleSet(x, w, (dr, dr))
 
 
 def _grid_nodes(lo: np.ndarray, dx: np.ndarray, first: np.ndarray, last: np.ndarray,
@@ -177,7 +231,11 @@ def layer(domain, eps: float, depth: float, gauss: int | None = None,
     uses) whose centre is outside the domain and closer than ``depth`` to it. Along a periodic
     axis the layer continues past the periodic faces (the layer's own periodic images). With
     ``gauss``, the Gauss nodes of those cells (``eps`` then the quadrature cell): the layer of
-    the continuous formulation. On the ``polar`` lattice, its rings continued across the walls."""
+    the continuous formulation. On the ``polar`` lattice, its rings continued across the walls.
+    A disc's or an annulus's layer of the continuous formulation is its polar quadrature
+    continued (:func:`polar_layer`), whatever the lattice of the particles."""
+    if gauss is not None and not isinstance(domain, Box):
+        return polar_layer(domain, eps, depth, gauss)
     if lattice == "polar":
         inner, outer, dr = _ring_spacing(domain, eps)
         k = np.arange(int(np.ceil(depth / dr)))
@@ -202,3 +260,20 @@ def layer(domain, eps: float, depth: float, gauss: int | None = None,
         gap = np.linalg.norm(x - domain.closest_point(x)[0], axis=1)
         keep = ~domain.contains(x) & (gap < depth)
     return ParticleSet(x[keep], w[keep], tuple(dx))
+
+
+def polar_layer(domain, spacing: float, depth: float, order: int) -> ParticleSet:
+    """The polar quadrature of a disc or an annulus (:func:`polar_quadrature`) continued across
+    its walls, at least ``depth`` deep: the rings of cells of the same radial width beyond the
+    outer wall and inside the inner one (down to the centre at most), each cell whole, so that
+    the layer's cells, too, end exactly at the walls."""
+    if domain.dim != 2:
+        raise ValueError("the polar quadrature is built for the 2-D disc and the annulus")
+    inner, outer, dr = _ring_spacing(domain, spacing)
+    k = np.arange(int(np.ceil(depth / dr - 1e-9)) + 1)
+    x, w = _annular_cells(domain.center, outer + k * dr, order)
+    if inner > 0:
+        edges = np.unique(np.clip(inner - k * dr, 0.0, inner))
+        xi, wi = _annular_cells(domain.center, edges, order)
+        x, w = np.concatenate([x, xi]), np.concatenate([w, wi])
+    return ParticleSet(x, w, (dr, dr))

@@ -49,6 +49,7 @@ BOUNDARY_KINDS = boundary.conditions.SCALAR_KINDS
 VECTOR_KINDS = boundary.conditions.VECTOR_KINDS
 CONDITION_KEYS = {"boundary", "vector_boundary", "robin_coefficients"}
 LATTICES = ("cartesian", "hexagonal", "jittered", "polar")
+CONTINUOUS_KINDS = (*BOX_KINDS, "disc", "annulus")   # Gauss quadratures: particles.quadrature
 
 
 @dataclass(frozen=True)
@@ -495,9 +496,9 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     quad = get(study, "quadrature", int, "study", 16)
     if quad < 2:
         fail("study.quadrature", f"quadrature nodes spacing h/{quad}: give at least 2")
-    if "continuous" in formulations and not box:
+    if "continuous" in formulations and domain["kind"] not in CONTINUOUS_KINDS:
         fail("study.levels", "the continuous formulation is evaluated by Gauss quadrature on "
-                              "box domains only (interval, rectangle, box)")
+                              f"{', '.join(CONTINUOUS_KINDS)} only (this is a {domain['kind']})")
     if "continuous" in formulations:   # 5 Gauss points per cell and axis, h/quad cells
         for lv in levels:
             n_nodes = volume * (5 * quad / lv.h) ** dim
