@@ -23,6 +23,11 @@ domain is not counted as empty space; a ball cut by a wall without images counts
 estimate is up to twice the peak of a 3-D truncation-only task (on the safe side). The hole it
 closes: ``h_over_eps = 3000`` with h = 0.25 on a unit interval had ~1.1e8 pairs, under an old
 limit of 1.5e8 pairs that assumed ~67 bytes a pair; at 80-180 bytes a pair it needed 9-26 GB.
+
+At the continuous level the sources are the quadrature's nodes, 5^d and 3^d per cell; a
+treatment whose dummy values are interpolated from the fluid (Adami's Shepard sums, Marrone's
+MLS) adds that interpolation's pairs at every node of the layer (``_layer_pairs``), about
+(support / cell)^d times the fluid block's in 2-D.
 """
 
 from __future__ import annotations
@@ -110,6 +115,19 @@ def _pairs(scene, lo, hi, eps: float, radius: float, density: float, images: lis
     return n, n * min(_BALL[dim] * radius**dim, reach) * density
 
 
+def _layer_pairs(geo, radius: float, density: float, dim: int) -> float:
+    """The pairs of the interpolation a dummy layer of ``density`` nodes per unit volume makes
+    at its nodes (Adami's Shepard sums, Marrone's MLS: boundary/dummy.py), each over a whole
+    support ball of sources of that density (its mirror point's ball is cut by the wall: at
+    most twice the truth). At the continuous level the layer is the quadrature continued, and
+    these pairs are ~(support / cell)^d times the fluid block's (measured on the annulus of
+    docs/theory.md §4.17 at h = 0.2, cells h/2: 1.25e7 against 1.6e5, ~140 bytes a pair at the
+    task's peak)."""
+    from .particles import layer_volume
+
+    return layer_volume(geo, radius) * density * _BALL[dim] * radius**dim * density
+
+
 def estimates(scene) -> list[Estimate]:
     """The size of every task of ``scene`` (``study.tasks`` order)."""
     dim = scene.dim
@@ -122,6 +140,8 @@ def estimates(scene) -> list[Estimate]:
     images = [bool(p) or ghosts for p in periodic]
     arrays = len(closings) * max(_entries(operators.OPERATORS[k], dim) for k in scene.operators)
     per_pair = bytes_per_pair(dim, arrays)
+    interpolated = sum(1 for t in scene.treatments if "layer" in boundary.TREATMENTS[t].sources
+                       and boundary.TREATMENTS[t].values is not None)
     out = []
     for level in scene.formulations:
         for kernel in scene.kernels:
@@ -131,26 +151,28 @@ def estimates(scene) -> list[Estimate]:
                     n, pairs = _pairs(scene, lo, hi, lv.eps, radius, lv.eps**-dim, images)
                     key = f"discretization (level {i})"
                 else:                     # 5-point and 3-point Gauss nodes, cells ~h/quadrature
-                    cell = _cell(lv, scene.quadrature, lo, hi)
+                    cell = _cell(scene, lv, geo)
                     n, pairs = 0.0, 0.0
                     for g in (5, 3):
-                        n, p = _pairs(scene, lo, hi, lv.eps, radius, (g / cell) ** dim, images)
-                        pairs += p
+                        density = (g / cell) ** dim
+                        n, p = _pairs(scene, lo, hi, lv.eps, radius, density, images)
+                        pairs += p + interpolated * _layer_pairs(geo, radius, density, dim)
                     key = f"study.quadrature (continuous level {i})"
                 task = f"kernel {kernel}, h = {lv.h:g}, eps = {lv.eps:g}, {level}"
                 out.append(Estimate(key, task, n, pairs, pairs * per_pair))
     return out
 
 
-def _cell(lv, quadrature: int, lo, hi) -> float:
-    """The quadrature cell width the continuous level uses (study.quadrature_cells)."""
+def _cell(scene, lv, geo) -> float:
+    """The quadrature cell width the continuous level uses (study.quadrature_cells): from the
+    spacing of the particles (a box's first axis, the polar lattice's rings)."""
     from types import SimpleNamespace
 
+    from .particles import first_spacing
     from .study import quadrature_cells
 
-    length = hi[0] - lo[0]
-    spacing = length / max(1, round(length / lv.eps))
-    return quadrature_cells(SimpleNamespace(spacing=(spacing,)), lv.h, quadrature)
+    spacing = first_spacing(geo, lv.eps, scene.lattice)
+    return quadrature_cells(SimpleNamespace(spacing=(spacing,)), lv.h, scene.quadrature)
 
 
 def fit_workers(scenes: list, workers: int, max_memory: int) -> int:

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Ball, Box
+from .geometry import Annulus, Ball, Box
 
-__all__ = ["ParticleSet", "LATTICES", "fill", "quadrature", "polar_quadrature", "layer",
-           "polar_layer", "polar"]
+__all__ = ["ParticleSet", "LATTICES", "fill", "first_spacing", "quadrature", "polar_quadrature",
+           "layer", "layer_volume", "polar_layer", "polar"]
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,16 @@ def polar(domain, eps: float) -> ParticleSet:
     return _rings(domain.center, inner + (k + 0.5) * dr, dr)
 
 
+def first_spacing(domain, eps: float, lattice: str = "cartesian") -> float:
+    """``fill(domain, eps, lattice).spacing[0]`` without filling: a box's spacing along its
+    first axis, the polar lattice's ring spacing, else eps itself."""
+    if isinstance(domain, Box):
+        return float(_cells(domain, eps)[1][0])
+    if lattice == "polar":
+        return _ring_spacing(domain, eps)[2]
+    return eps
+
+
 def fill(domain, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
          seed: int = 0) -> ParticleSet:
     """Fill ``domain`` with particles of spacing ~eps on the named lattice.
@@ -159,7 +169,7 @@ def quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
     return ParticleSet(x, w, tuple(dx))
 
 
-MIN_SECTORS = 8     # angular cells of the polar quadrature's innermost rings (a disc's centre)
+MIN_SECTORS = 16    # angular cells of the polar quadrature's innermost rings (a disc's centre)
 
 
 def _annular_cells(center, edges: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
@@ -277,3 +287,21 @@ def polar_layer(domain, spacing: float, depth: float, order: int) -> ParticleSet
         xi, wi = _annular_cells(domain.center, edges, order)
         x, w = np.concatenate([x, xi]), np.concatenate([w, wi])
     return ParticleSet(x, w, (dr, dr))
+
+
+def layer_volume(domain, depth: float) -> float:
+    """The volume of the region outside the walls closer than ``depth`` to them, which a dummy
+    layer fills: a box's walled axes widened by ``depth`` less the box (with the corners), the
+    shells beyond a ball's sphere and on both sides of an annulus's walls; any other domain,
+    its bounding box widened by ``depth`` (more than the layer: an upper bound)."""
+    if isinstance(domain, Box):
+        walled = ~np.asarray(domain.periodic)
+        length = domain.lengths
+        return float(np.prod(length + 2.0 * depth * walled) - np.prod(length))
+    if isinstance(domain, (Ball, Annulus)):
+        inner, outer = ((0.0, domain.radius) if isinstance(domain, Ball)
+                        else (domain.inner, domain.outer))
+        unit = {2: np.pi, 3: 4.0 * np.pi / 3.0}[domain.dim]
+        return float(unit * ((outer + depth) ** domain.dim - outer ** domain.dim
+                             + inner ** domain.dim - max(inner - depth, 0.0) ** domain.dim))
+    return float(np.prod(np.asarray(domain.hi) - np.asarray(domain.lo) + 2.0 * depth))

@@ -34,15 +34,18 @@ def _radii(domain) -> tuple[float, float]:
 
 def _integrals(a: float, b: float) -> dict:
     """Exact integrals over a <= r <= b about the centre: the area, int r^2, int x^2 y^2
-    (r^4 cos^2 sin^2: pi (b^6 - a^6)/24), int x^3 y (zero) and int exp(-r^2)."""
+    (r^4 cos^2 sin^2: pi (b^6 - a^6)/24), int x^4 y^4 (degree 8: 3 pi (b^10 - a^10)/640),
+    int x^3 y (zero) and int exp(-r^2)."""
     return {"1": np.pi * (b**2 - a**2), "r^2": np.pi * (b**4 - a**4) / 2,
-            "x^2 y^2": np.pi * (b**6 - a**6) / 24, "x^3 y": 0.0,
+            "x^2 y^2": np.pi * (b**6 - a**6) / 24,
+            "x^4 y^4": 3 * np.pi * (b**10 - a**10) / 640, "x^3 y": 0.0,
             "exp(-r^2)": np.pi * (np.exp(-a**2) - np.exp(-b**2))}
 
 
 def _moments(z: np.ndarray, w: np.ndarray) -> dict:
     r2 = np.sum(z**2, axis=1)
     return {"1": w.sum(), "r^2": w @ r2, "x^2 y^2": w @ (z[:, 0]**2 * z[:, 1]**2),
+            "x^4 y^4": w @ (z[:, 0]**4 * z[:, 1]**4),
             "x^3 y": w @ (z[:, 0]**3 * z[:, 1]), "exp(-r^2)": w @ np.exp(-r2)}
 
 
@@ -266,3 +269,23 @@ def test_continuous_level_on_a_3d_ball_is_refused_in_one_line(tmp_path):
     assert done.returncode == 2
     assert len(done.stderr.strip().splitlines()) == 1 and "this is a ball" in done.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_budget_counts_the_dummy_layers_interpolation_at_the_continuous_level():
+    # the layer's Shepard / MLS sums at its nodes dominate a continuous task with dummies
+    # (docs/theory.md §4.17): the estimate covers them, on the safe side by at most 2.5x
+    from sphverify import budget
+    from sphverify.boundary import dummy
+
+    def scene(treatments):
+        return _scene([0.2, 0.1], quad=2, treatments=treatments, operators_=["interpolation"],
+                      domain={"kind": "disc", "center": [0.0, 0.0], "radius": 1.0})
+    with_layer = budget.estimates(scene(["marrone2011"]))[0]
+    without = budget.estimates(scene(["ghost-antisymmetric"]))[0]
+    counted = 0
+    for gauss in (5, 3):
+        s = study.prepare(scene(["marrone2011"]), "wendland-c6", 0.2, 0.2, gauss=gauss)
+        lay = s.layer()[0]
+        counted += dummy._query(s, lay.foot - lay.depth[:, None] * lay.normal)[0].pairs.n_pairs
+    estimated = with_layer.pairs - without.pairs
+    assert counted <= estimated <= 2.5 * counted
