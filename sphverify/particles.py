@@ -5,6 +5,10 @@ a grid of spacing eps aligned with the domain, so a flat wall is eps/2 from the 
 particle's volume is its cell's. On each axis the spacing is L / round(L / eps), so that both walls
 sit half a cell away; the spacing actually used is reported. The ``polar`` lattice (discs and
 annuli) does the same for circles: rings dr/2 from the walls.
+
+The continuous level's sources are Gauss quadratures whose cells end at the walls: cells aligned
+with a box's axes, polar cells in a disc or an annulus (docs/theory.md §4.17), and their layers
+continued across the walls.
 """
 
 from __future__ import annotations
@@ -156,12 +160,11 @@ def quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
     cell."""
     if not isinstance(domain, Box):
         return polar_quadrature(domain, spacing, order)
-    box = domain
-    counts, dx = _cells(box, spacing)
+    counts, dx = _cells(domain, spacing)
     g, gw = np.polynomial.legendre.leggauss(order)
     axes, weights = [], []
-    for k in range(box.dim):
-        left = box.lo[k] + np.arange(counts[k]) * dx[k]
+    for k in range(domain.dim):
+        left = domain.lo[k] + np.arange(counts[k]) * dx[k]
         axes.append((left[:, None] + 0.5 * dx[k] * (g + 1.0)).ravel())
         weights.append(np.tile(0.5 * dx[k] * gw, counts[k]))
     x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
@@ -205,9 +208,10 @@ def polar_quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
     ring of the ``polar`` lattice too), each split into sectors (:func:`_annular_cells`).
 
     A disc's innermost ring [0, dr] is a fan of MIN_SECTORS sectors with their apex at the centre
-    -- the collapsed (Duffy) rule: the polar map of a rectangle is smooth, so a smooth integrand
-    stays smooth in (r, theta), the Jacobian r is one more power of r for the Gauss rule in r, and
-    no node sits at the centre, where the map degenerates."""
+    -- the collapsed rule (Duffy 1982, SIAM J. Numer. Anal. 19:1260; docs/theory.md §4.17): the
+    polar map of a rectangle is smooth, so a smooth integrand stays smooth in (r, theta), the
+    Jacobian r is one more power of r for the Gauss rule in r, and no node sits at the centre,
+    where the map degenerates."""
     if domain.dim != 2:
         raise ValueError("the polar quadrature is built for the 2-D disc and the annulus")
     inner, outer, dr = _ring_spacing(domain, spacing)
