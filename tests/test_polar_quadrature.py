@@ -182,8 +182,8 @@ def test_continuous_gradient_matches_an_adaptive_integral(treatment, extended):
     field = study.fields(scene)["scalar"]
     t = boundary.get_treatment(treatment)
     form = operators.get_operator("gradient", "standard")
-    got = study.evaluate(operators.assemble(form, study.source_blocks(t, s), s.x),
-                         study.value_maps(t, s, field, False), field.value(s.y),
+    got = study.evaluate(operators.assemble(form, boundary.source_blocks(t, s), s.x),
+                         boundary.value_maps(t, s, field, False), field.value(s.y),
                          field.value(s.x))
     r = np.linalg.norm(s.x, axis=1)
     for ring, k in ((1.45, 3), (0.55, 5)):             # dr/2 from the outer and inner walls
@@ -235,8 +235,8 @@ def test_dummy_layer_is_the_quadrature_continued():
     def gradient(name: str, gauss: int) -> np.ndarray:
         s = study.prepare(scene, "wendland-c6", h, h, gauss=gauss)
         t = boundary.get_treatment(name)
-        return s, study.evaluate(operators.assemble(form, study.source_blocks(t, s), s.x),
-                                 study.value_maps(t, s, field, False), field.value(s.y),
+        return s, study.evaluate(operators.assemble(form, boundary.source_blocks(t, s), s.x),
+                                 boundary.value_maps(t, s, field, False), field.value(s.y),
                                  field.value(s.x))
     s, got = gradient("marrone2011", 5)
     estimate = np.abs(got - gradient("marrone2011", 3)[1]).max(axis=1)   # the harness's ref_err
