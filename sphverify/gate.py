@@ -71,18 +71,16 @@ class Expectation:
     floor_tol: float = 0.25
 
     def selects(self, orders: pd.DataFrame) -> pd.Series:
+        """The rows of ``orders`` whose every key matches one of its patterns. Each pattern is
+        matched against the distinct values of a column (a few dozen), not its every row."""
         mask = pd.Series(True, index=orders.index)
         for key, patterns in self.match.items():
             if "*" in patterns:
                 continue
             values = orders[key].astype(str)
-            hit = pd.Series(False, index=orders.index)
-            for p in patterns:
-                if any(c in p for c in "*?["):
-                    hit |= values.map(lambda v, p=p: fnmatch.fnmatchcase(v, p))
-                else:
-                    hit |= values == p
-            mask &= hit
+            hits = {v for v in values.unique()
+                    if any(fnmatch.fnmatchcase(v, p) for p in patterns)}
+            mask &= values.isin(hits)
         return mask
 
     def describe(self) -> str:
