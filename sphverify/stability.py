@@ -239,9 +239,7 @@ def run_task(task: dict) -> tuple[list[dict], list[dict]]:
     heat rows of every scalar Laplacian target, treatment and scheme (sphverify.heat)."""
     from . import heat
     from .references.fem import ReferenceProblem, solve_reference
-    from .scene import scene_from_dict
-
-    scene = scene_from_dict(task["scene"])
+    scene = study.task_scene(task["scene"])
     level = scene.levels[task["resolution"]]
     setup = study.prepare(scene, task["kernel"], level.h, level.eps)
     neumann = boundary.Conditions.of(scene.field)     # each wall's kind of data

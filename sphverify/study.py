@@ -10,6 +10,7 @@ treatment, no operator that is not listed).
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing
 import os
 import signal
@@ -167,6 +168,35 @@ def fields(scene: Scene) -> dict:
     return out
 
 
+_PARSED: dict[str, dict] = {}   # a task's scene dict, as JSON -> its Scene and fields
+PARSED_KEPT = 8
+
+
+def _parsed(scene_dict: dict) -> dict:
+    key = json.dumps(scene_dict, default=str)
+    if key not in _PARSED:
+        if len(_PARSED) >= PARSED_KEPT:
+            _PARSED.pop(next(iter(_PARSED)))
+        _PARSED[key] = {"scene": scene_from_dict(scene_dict)}
+    return _PARSED[key]
+
+
+def task_scene(scene_dict: dict) -> Scene:
+    """The scene of a task's dict, validated once per process: validating parses and compiles
+    the field's expressions (0.1-0.2 s), and every task of a scene carries the same dict."""
+    return _parsed(scene_dict)["scene"]
+
+
+def task_fields(scene_dict: dict) -> dict:
+    """:func:`fields` of a task's scene, made once per process (an analytic field's compiled
+    expressions, a FEM reference read from the cache: its point locations are cached by the
+    points' content, so tasks sharing it find the same values)."""
+    memo = _parsed(scene_dict)
+    if "fields" not in memo:
+        memo["fields"] = fields(memo["scene"])
+    return memo["fields"]
+
+
 def _ref_errors(field, s: Setup, op: operators.Assembled, treatment: boundary.Treatment,
                 conditions: boundary.Conditions, quantity: str, regions: dict,
                 extra: np.ndarray | None = None) -> dict:
@@ -269,14 +299,14 @@ def run_task(task: dict) -> list[dict]:
     first: :mod:`sphverify.plugins`).
     """
     plugins.load(task.get("plugins", ()))
-    scene = scene_from_dict(task["scene"])
+    scene = task_scene(task["scene"])
     level = scene.levels[task["resolution"]]
     continuous = task["level"] == "continuous"
     eps = level.eps * task.get("eps_factor", 1.0)
     where = {"quad": task.get("quadrature"), "band_only": task.get("band_only", False)}
     s = prepare(scene, task["kernel"], level.h, eps, 5 if continuous else None, **where)
     coarse = prepare(scene, task["kernel"], level.h, eps, 3, **where) if continuous else None
-    flds = fields(scene)
+    flds = task_fields(task["scene"])
     conditions = boundary.Conditions.of(scene.field)
     n = len(s.x)
     regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
