@@ -595,45 +595,124 @@ def preflight(scenes: list[Scene], executor: str | Executor = "serial",
     return budget.fit_workers(scenes, cores, limit)
 
 
-def _in_order(todo: list[dict], run_one, done) -> list[list[dict]]:
-    """Run the tasks one after the other here; ``done(i, rows)`` after each."""
-    out = []
-    for i, task in enumerate(todo):
-        out.append(run_one(task))
-        done(i, out[-1])
-    return out
+class _Deferred:
+    """A serial run's future: the task runs here when its result is first asked for."""
+
+    def __init__(self, task: dict):
+        self._task, self._result = task, None
+
+    def result(self):
+        if self._task is not None:
+            self._result, self._task = _run_one(self._task), None
+        return self._result
 
 
-def _gathered(todo: list[dict], submit, done) -> list[list[dict]]:
-    """Submit every task, then take the rows as they come (``done(i, rows)`` for each, so that
-    a finished task is kept at once), returned in task order."""
-    futures = {submit(task): i for i, task in enumerate(todo)}
-    out: list[list[dict] | None] = [None] * len(todo)
+def _gathered(futures: list, done) -> list:
+    """The results of ``futures`` in their order; ``done(i, result)`` as each one finishes (so
+    that a finished task is kept at once); a serial run's (:class:`_Deferred`) one by one."""
+    out: list = [None] * len(futures)
+    if all(isinstance(f, _Deferred) for f in futures):
+        for i, f in enumerate(futures):
+            out[i] = f.result()
+            done(i, out[i])
+        return out
+    index = {f: i for i, f in enumerate(futures)}
     pending = set(futures)
     while pending:
         finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-        for f in sorted(finished, key=futures.__getitem__):
-            i = futures[f]
-            out[i] = f.result()
-            done(i, out[i])
+        for f in sorted(finished, key=index.__getitem__):
+            out[index[f]] = f.result()
+            done(index[f], out[index[f]])
     return out
 
 
-def _stability(scenes: list[Scene], map_tasks) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The operator spectra and heat runs of the scenes that ask (``[study] stability``), one
-    task per kernel and level on the run's executor (not cached: the spectra are cheap beside
-    what a cache check would cost to key)."""
-    from . import stability  # it imports this module
+def _work(scene: Scene, task: dict, volume: float) -> float:
+    """A measurement task's cost, relative: its neighbour pairs -- the targets at its spacing in
+    the bounding box's ``volume``, the sources at the particles' or the Gauss nodes' density
+    within a support -- times its cases. A round lasts at least as long as its longest task, so
+    the longest start first."""
+    d = scene.dim
+    level = scene.levels[task["resolution"]]
+    eps = level.eps * task.get("eps_factor", 1.0)
+    per_h = task.get("quadrature") or scene.quadrature
+    density = eps**-d if task["level"] == "discrete" else (5**d + 3**d) * (per_h / level.h)**d
+    cases = (len(task.get("treatments") or scene.treatments)
+             * len(task.get("operators") or scene.operators))
+    return volume / eps**d * get_kernel(task["kernel"]).support(level.h)**d * density * cases
 
-    names = plugins.given()
-    todo = [t | {"kind": "stability", "plugins": names}
-            for sc in scenes for t in stability.tasks(sc)]
-    return stability.tables(map_tasks(todo, lambda i, rows: None) if todo else [])
+
+def _problems(scenes: list[Scene]) -> list[dict]:
+    """The FEM problems of the scenes, each once: their reference fields and heat problems."""
+    found = {}
+    for sc in scenes:
+        for problem in (sc.field.get("problem"), sc.heat):
+            if problem is not None:
+                found.setdefault(json.dumps(problem, sort_keys=True, default=str), problem)
+    return list(found.values())
+
+
+class _Spectra:
+    """The operator spectra and heat runs of the scenes that ask (``[study] stability``): one
+    task per kernel and level, submitted before the measurement rounds (they need none of them,
+    and one of them can be the longest task of a run), taken at the end. A finished task's rows
+    are kept in the task cache like a measurement's, tagged by their table."""
+
+    def __init__(self, scenes: list[Scene], submit, cache: Path | None, version):
+        from . import stability  # it imports this module
+
+        names = plugins.given()
+        self.scenes = {sc.name: sc for sc in scenes}
+        self.todo = [t | {"kind": "stability", "plugins": names}
+                     for sc in scenes for t in stability.tasks(sc)]
+        self.cache = cache
+        self.keys = [None if cache is None else
+                     taskcache.key(self.scenes[t["scene"]["name"]], t, version) for t in self.todo]
+        self.rows = [None if k is None else taskcache.load(cache, k) for k in self.keys]
+        self.missing = [i for i, r in enumerate(self.rows) if r is None]
+        order = sorted(self.missing, key=self._size, reverse=True)
+        self.futures = {i: submit(self.todo[i]) for i in order}
+
+    def _scene(self, i: int) -> Scene:
+        return self.scenes[self.todo[i]["scene"]["name"]]
+
+    def _size(self, i: int) -> float:
+        """The particles of a task's level, relative: the largest spectrum first."""
+        sc = self._scene(i)
+        return sc.levels[self.todo[i]["resolution"]].eps ** -sc.dim
+
+    def tables(self) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """The (stability, heat) tables, in task order."""
+        from . import stability
+
+        def kept(j: int, got) -> None:
+            i = self.missing[j]
+            if self.keys[i] is not None:
+                taskcache.store(self.cache, self.keys[i],
+                                [r | {"table": "spectrum"} for r in got[0]]
+                                + [r | {"table": "heat"} for r in got[1]])
+
+        done = _gathered([self.futures[i] for i in self.missing], kept)
+        out = []
+        for i, rows in enumerate(self.rows):
+            if rows is None:
+                out.append(done[self.missing.index(i)])
+                continue
+            name = {"scene": self._scene(i).name}      # reused for a renamed scene
+            out.append(tuple([{k: v for k, v in r.items() if k != "table"} | name
+                              for r in rows if r["table"] == table]
+                             for table in ("spectrum", "heat")))
+        return stability.tables(out)
 
 
 def _run_one(task: dict):
     """What a worker runs: a stability task (``"kind": "stability"``: sphverify.stability's
-    spectra and heat runs of one level) or a measurement task (:func:`run_task`)."""
+    spectra and heat runs of one level), a FEM reference to solve into the cache (``"kind":
+    "reference"``, its ``problem``) or a measurement task (:func:`run_task`)."""
+    if task.get("kind") == "reference":
+        from .references.fem import ReferenceProblem, solve_reference
+
+        solve_reference(ReferenceProblem.from_dict(task["problem"]))
+        return None
     if task.get("kind") == "stability":
         from . import stability  # it imports this module
 
@@ -655,18 +734,18 @@ def _executor_of(executor):
 
 @contextlib.contextmanager
 def _mapper(executor: str | Executor, workers: int, vtu: str | None):
-    """A function (tasks, done) -> rows per task, in task order, on ``executor``; ``done(i,
-    rows)`` is called as each task finishes. A process pool lives for the block (the study maps
-    three rounds on it) and never outlives the run: on every way out -- an error, Ctrl-C,
+    """A function task -> its future on ``executor`` (:func:`_gathered` takes the results; a
+    serial run's tasks run there, one by one). A process pool lives for the block (the study
+    maps its rounds on it) and never outlives the run: on every way out -- an error, Ctrl-C,
     SIGTERM made an exception by the command line -- it is stopped before the exception goes on,
     and each worker exits by itself when its parent is gone. A worker that dies (killed, out of
     memory) is a RunError."""
     if executor == "serial":
         warm_up()
-        yield lambda todo, done: _in_order(todo, _run_one, done)
+        yield _Deferred
         return
     if executor != "processes":
-        yield lambda todo, done: _gathered(todo, lambda t: executor.submit(_run_one, t), done)
+        yield lambda task: executor.submit(_run_one, task)
         return
     # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
@@ -677,7 +756,7 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None):
             return pool.submit(_run_one, task)
 
     try:
-        yield lambda todo, done: _gathered(todo, submit, done)
+        yield submit
     except BrokenProcessPool:
         _stop(pool)
         raise RunError("a worker process died (killed, or out of memory): no results") from None
@@ -689,11 +768,14 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None):
 
 class _Sweep:
     """The rounds of one run: each task's rows taken from the task cache when they are there,
-    computed otherwise and kept as soon as they are finished; progress reported as tasks end."""
+    computed otherwise (the longest first) and kept as soon as they are finished; progress
+    reported as tasks end."""
 
-    def __init__(self, scenes: list[Scene], map_tasks, cache: Path | None, progress):
+    def __init__(self, scenes: list[Scene], submit, cache: Path | None, progress):
         self.scenes = {sc.name: sc for sc in scenes}
-        self.map_tasks, self.cache, self.progress = map_tasks, cache, progress
+        self.submit, self.cache, self.progress = submit, cache, progress
+        self.volumes = {sc.name: float(np.prod(np.subtract(geo.hi, geo.lo)))
+                        for sc in scenes for geo in [make_domain(sc.domain)]}
         self.version = (taskcache.code_version(code_hash(), plugins.hashes())
                         if cache is not None else None)
         self.total = self.done = self.reused = 0
@@ -741,7 +823,10 @@ class _Sweep:
             left.discard(j)
             self._report(labels[min(left)] if left else "")
 
-        for i, got in zip(missing, self.map_tasks([todo[i] for i in missing], finished)):
+        work = {i: _work(self.scenes[todo[i]["scene"]["name"]], todo[i],
+                         self.volumes[todo[i]["scene"]["name"]]) for i in missing}
+        futures = {i: self.submit(todo[i]) for i in sorted(missing, key=work.get, reverse=True)}
+        for i, got in zip(missing, _gathered([futures[i] for i in missing], finished)):
             rows[i] = got
         return pd.DataFrame([r for task_rows in rows for r in task_rows])
 
@@ -765,20 +850,25 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
     called as tasks finish (``at_hand``: the first task not finished).
 
     Nothing runs unless ``preflight`` passes; the process pool runs no more tasks at once than
-    fit in ``max_memory`` together. The cases of every scene are measured first; the flat ones
-    that need a companion measurement to be told apart (a discretisation floor from an
-    inconsistency) get it in a second round, the two-scale maps in a third, and the verdicts
-    are given on everything; the operator spectra (and heat runs) of the scenes that ask for
-    them come last (sphverify.stability)."""
+    fit in ``max_memory`` together. The FEM references are solved first, each once; the cases
+    of every scene are measured next, the longest task first; the flat ones that need a
+    companion measurement to be told apart (a discretisation floor from an inconsistency) get
+    it in a second round, the two-scale maps in a third, and the verdicts are given on
+    everything. The operator spectra (and heat runs) of the scenes that ask for them
+    (sphverify.stability) depend on none of this: they are given to the workers right behind
+    the references, and taken at the end."""
     scenes = scene if isinstance(scene, list) else [scene]
     executor = _executor_of(executor)
     workers = preflight(scenes, executor, max_memory)
-    for sc in scenes:       # solve each reference once, here, so that every task reads the cache
-        reference(sc)
     folder = cachedir.tasks() if cache is True else Path(cache) if cache else None
     todo = [t for sc in scenes for t in tasks(sc, vtu)]
-    with _mapper(executor, min(workers, len(todo)), vtu) as map_tasks:
-        sweep_ = _Sweep(scenes, map_tasks, folder, progress)
+    with _mapper(executor, min(workers, len(todo)), vtu) as submit:
+        # each FEM reference solved once, on the workers, before a task reads it from the
+        # cache; the spectra go in behind them and fill the workers meanwhile
+        solving = [submit({"kind": "reference", "problem": p}) for p in _problems(scenes)]
+        sweep_ = _Sweep(scenes, submit, folder, progress)
+        spectra = _Spectra(scenes, submit, folder, sweep_.version)
+        _gathered(solving, lambda i, result: None)
         results = sweep_(todo)
         orders = analysis.orders_table(results)
         extra = companion_tasks(scenes, results, orders)
@@ -790,7 +880,7 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
                                              get_kernel(sc.kernels[0]).support)]
         if cells:
             results = pd.concat([results, sweep_(cells)], ignore_index=True)
-        spectra, heat = _stability(scenes, map_tasks)   # a last round: the scenes that ask
+        spectra, heat = spectra.tables()
     provenance = results.groupby("scene")[["scene_hash", "code"]].first()
     orders = orders.join(provenance, on="scene")
     return Study([sc.name for sc in scenes], results, orders, sweep_.total, sweep_.reused,

@@ -4,7 +4,8 @@ A task's rows are stored under a content hash of what they depend on (:func:`ide
 scene's sections that the task reads -- dimension, domain (a mesh file by the sha256 of its
 bytes), field, lattice, the task's one level (h, eps), its path, its operators and treatments,
 its quadrature -- the kernel, the level (discrete / continuous), the task's own options (a
-companion's spacing factor and subsets, a map's quadrature) and the code version: the package's
+companion's spacing factor and subsets, a map's quadrature; a stability task's kind, with the
+scene's stability targets and heat problem) and the code version: the package's
 code hash (:func:`sphverify.provenance.code_hash`), the versions of the numerical libraries, and
 the hashes of the plugin modules loaded (:mod:`sphverify.plugins`). So a new level, kernel or
 scene runs only its own tasks, an edited description or name reruns nothing (the reused rows
@@ -65,15 +66,19 @@ def _by_content(obj):
 
 
 def identity(scene, task: dict) -> dict:
-    """What the rows of ``task`` (a task of the validated ``scene``) depend on, code aside."""
+    """What the rows of ``task`` (a task of the validated ``scene``) depend on, code aside; a
+    stability task (``"kind": "stability"``, no level) also on the scene's stability targets and
+    heat problem."""
     level = scene.levels[task["resolution"]]
+    spectra = ({"stability": scene.stability, "heat": scene.heat}
+               if task.get("kind") == "stability" else {})
     return _by_content({
         "dim": scene.dim, "domain": scene.domain, "field": scene.field,
         "lattice": scene.lattice, "jitter": scene.jitter, "seed": scene.seed,
         "h": level.h, "eps": level.eps, "path": scene.path,
         "operators": scene.operators, "treatments": scene.treatments,
-        "quadrature": scene.quadrature, "kernel": task["kernel"], "level": task["level"],
-        "options": {k: v for k, v in task.items() if k not in _OWN}})
+        "quadrature": scene.quadrature, "kernel": task["kernel"], "level": task.get("level"),
+        "options": {k: v for k, v in task.items() if k not in _OWN}} | spectra)
 
 
 def code_version(code: str, plugins: dict[str, str] | None = None) -> dict:
