@@ -291,3 +291,22 @@ def test_heat_with_one_kind_of_data_per_wall_is_refused_in_one_line(make_scene_d
     d["field"]["boundary"] = {"default": "dirichlet", "x+": "neumann"}
     with pytest.raises(SceneError, match="one kind of wall data on every wall"):
         sv.scene_from_dict(d)
+
+
+def test_spectra_and_heat_runs_are_kept_in_the_task_cache_and_reused_as_they_were(
+        make_scene_dict, tmp_path, monkeypatch):
+    scene = _heat_scene(make_scene_dict, ["truncation", "ghost-antisymmetric"], h=(0.1, 0.05))
+    first = sv.run(scene, cache=tmp_path)
+    assert len(first.stability) == 2 * 2 and len(first.heat) > 0
+
+    def refused(task):
+        raise AssertionError("a cached stability task ran again")
+
+    monkeypatch.setattr(stability, "run_task", refused)
+    again = sv.run(scene, cache=tmp_path)
+    pd.testing.assert_frame_equal(again.stability, first.stability)
+    pd.testing.assert_frame_equal(again.heat, first.heat)
+    changed = _heat_scene(make_scene_dict, ["truncation", "ghost-antisymmetric"], h=(0.1, 0.05),
+                          time=0.05)             # another heat problem: not the cached rows
+    with pytest.raises(AssertionError, match="cached stability task ran again"):
+        sv.run(changed, cache=tmp_path)
