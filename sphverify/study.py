@@ -657,7 +657,7 @@ class _Spectra:
     and one of them can be the longest task of a run), taken at the end. A finished task's rows
     are kept in the task cache like a measurement's, tagged by their table."""
 
-    def __init__(self, scenes: list[Scene], submit, cache: Path | None, version):
+    def __init__(self, scenes: list[Scene], cache: Path | None, version):
         from . import stability  # it imports this module
 
         names = plugins.given()
@@ -669,6 +669,10 @@ class _Spectra:
                      taskcache.key(self.scenes[t["scene"]["name"]], t, version) for t in self.todo]
         self.rows = [None if k is None else taskcache.load(cache, k) for k in self.keys]
         self.missing = [i for i, r in enumerate(self.rows) if r is None]
+        self.futures = {}
+
+    def start(self, submit) -> None:
+        """Give the tasks not in the cache to the executor, the largest first."""
         order = sorted(self.missing, key=self._size, reverse=True)
         self.futures = {i: submit(self.todo[i]) for i in order}
 
@@ -787,6 +791,11 @@ class _Sweep:
         return (f"{sc.name} {task['kernel']} {task['level']} h={sc.levels[task['resolution']].h:g}"
                 + ("" if role == "main" else f" ({role})"))
 
+    def cached(self, task: dict) -> bool:
+        """Whether the rows of ``task`` are in the task cache."""
+        k = self._key(task)
+        return k is not None and taskcache.has(self.cache, k)
+
     def _key(self, task: dict) -> str | None:
         if self.cache is None or task.get("vtu"):
             return None
@@ -863,11 +872,15 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
     folder = cachedir.tasks() if cache is True else Path(cache) if cache else None
     todo = [t for sc in scenes for t in tasks(sc, vtu)]
     with _mapper(executor, min(workers, len(todo)), vtu) as submit:
-        # each FEM reference solved once, on the workers, before a task reads it from the
-        # cache; the spectra go in behind them and fill the workers meanwhile
-        solving = [submit({"kind": "reference", "problem": p}) for p in _problems(scenes)]
         sweep_ = _Sweep(scenes, submit, folder, progress)
-        spectra = _Spectra(scenes, submit, folder, sweep_.version)
+        spectra = _Spectra(scenes, folder, sweep_.version)
+        # each FEM reference that a task to compute reads is solved once, on the workers, before
+        # the tasks; the spectra go in behind them and fill the workers meanwhile
+        busy = {t["scene"]["name"] for t in todo if not sweep_.cached(t)} | {
+            spectra.todo[i]["scene"]["name"] for i in spectra.missing}
+        solving = [submit({"kind": "reference", "problem": p})
+                   for p in _problems([sc for sc in scenes if sc.name in busy])]
+        spectra.start(submit)
         _gathered(solving, lambda i, result: None)
         results = sweep_(todo)
         orders = analysis.orders_table(results)

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SCHEMA", "LIBRARIES", "identity", "key", "code_version", "load", "store",
+__all__ = ["SCHEMA", "LIBRARIES", "identity", "key", "code_version", "has", "load", "store",
            "entries", "clear"]
 
 SCHEMA = 1
@@ -100,6 +100,11 @@ def _path(folder: Path, k: str) -> Path:
 
 def _digest(rows: list[dict]) -> str:
     return hashlib.sha256(_canonical(rows).encode()).hexdigest()
+
+
+def has(folder: str | Path, k: str) -> bool:
+    """Whether an entry is stored under key ``k`` (not verified: :func:`load` does that)."""
+    return _path(folder, k).is_file()
 
 
 def load(folder: str | Path, k: str) -> list[dict] | None:
