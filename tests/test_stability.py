@@ -354,3 +354,22 @@ def test_the_thin_channel_growth_is_resolved():
     rho = out["spectral_radius"]
     assert 1e-6 * rho < out["max_real"] < 1e-5 * rho
     assert out["right_resolved"] and out["right_cond"] < 10.0
+
+
+def test_spectra_and_heat_runs_are_kept_in_the_task_cache_and_reused_as_they_were(
+        make_scene_dict, tmp_path, monkeypatch):
+    scene = _heat_scene(make_scene_dict, ["truncation", "ghost-antisymmetric"], h=(0.1, 0.05))
+    first = sv.run(scene, cache=tmp_path)
+    assert len(first.stability) == 2 * 2 and len(first.heat) > 0
+
+    def refused(task):
+        raise AssertionError("a cached stability task ran again")
+
+    monkeypatch.setattr(stability, "run_task", refused)
+    again = sv.run(scene, cache=tmp_path)
+    pd.testing.assert_frame_equal(again.stability, first.stability)
+    pd.testing.assert_frame_equal(again.heat, first.heat)
+    changed = _heat_scene(make_scene_dict, ["truncation", "ghost-antisymmetric"], h=(0.1, 0.05),
+                          time=0.05)             # another heat problem: not the cached rows
+    with pytest.raises(AssertionError, match="cached stability task ran again"):
+        sv.run(changed, cache=tmp_path)

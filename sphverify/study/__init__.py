@@ -14,7 +14,16 @@ with the task cache).
 
 from .. import analysis
 from .closure import affine, assemble, evaluate
-from .level import Setup, fields, has_interior, prepare, quadrature_cells, reference
+from .level import (
+    Setup,
+    fields,
+    has_interior,
+    prepare,
+    quadrature_cells,
+    reference,
+    task_fields,
+    task_scene,
+)
 from .measure import TIMINGS, median_seconds, run_task, warm_up
 from .rounds import COMPANION_PAIRS, companion_tasks, tasks
 from .sweep import RunError, Study, preflight, run
@@ -24,5 +33,6 @@ NORMS = analysis.NORMS
 
 __all__ = ["Study", "RunError", "tasks", "run_task", "preflight", "run", "REGIONS", "NORMS",
            "Setup", "prepare", "has_interior", "quadrature_cells", "reference", "fields",
+           "task_scene", "task_fields",
            "assemble", "evaluate", "affine",
            "TIMINGS", "median_seconds", "warm_up", "COMPANION_PAIRS", "companion_tasks"]

@@ -8,6 +8,7 @@ continuous formulation instead of the particles.
 
 from __future__ import annotations
 
+import json
 import time
 
 from .. import boundary, operators
@@ -15,7 +16,7 @@ from ..fields import AnalyticField
 from ..geometry import make_domain
 from ..kernels import get_kernel
 from ..particles import fill, quadrature
-from ..scene import Scene
+from ..scene import Scene, scene_from_dict
 
 Setup = boundary.Context     # what a level shares between treatments and operators
 
@@ -102,3 +103,32 @@ def fields(scene: Scene) -> dict:
     if "v" in f:
         out["vector"] = AnalyticField.from_text(f["v"], scene.dim)
     return out
+
+
+PARSED_KEPT = 8
+_PARSED: dict[str, dict] = {}   # a task's scene dict, as JSON -> its Scene and fields
+
+
+def _parsed(scene_dict: dict) -> dict:
+    key = json.dumps(scene_dict, default=str)
+    if key not in _PARSED:
+        if len(_PARSED) >= PARSED_KEPT:
+            _PARSED.pop(next(iter(_PARSED)))
+        _PARSED[key] = {"scene": scene_from_dict(scene_dict)}
+    return _PARSED[key]
+
+
+def task_scene(scene_dict: dict) -> Scene:
+    """The scene of a task's dict, validated once per process: validating parses and compiles
+    the field's expressions (0.1-0.2 s), and every task of a scene carries the same dict."""
+    return _parsed(scene_dict)["scene"]
+
+
+def task_fields(scene_dict: dict) -> dict:
+    """:func:`fields` of a task's scene, made once per process (an analytic field's compiled
+    expressions, a FEM reference read from the cache: its point locations are cached by the
+    points' content, so tasks sharing it find the same values)."""
+    memo = _parsed(scene_dict)
+    if "fields" not in memo:
+        memo["fields"] = fields(memo["scene"])
+    return memo["fields"]

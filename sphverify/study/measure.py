@@ -17,9 +17,9 @@ from ..defect import taylor_defect
 from ..fields import AnalyticField, NonFiniteError, require_finite
 from ..paths import slug
 from ..provenance import code_hash, scene_hash
-from ..scene import Scene, scene_from_dict
+from ..scene import Scene
 from .closure import assemble, evaluate
-from .level import Setup, fields, prepare
+from .level import Setup, prepare, task_fields, task_scene
 
 
 def run_task(task: dict) -> list[dict]:
@@ -33,14 +33,14 @@ def run_task(task: dict) -> list[dict]:
     first: :mod:`sphverify.plugins`).
     """
     plugins.load(task.get("plugins", ()))
-    scene = scene_from_dict(task["scene"])
+    scene = task_scene(task["scene"])
     level = scene.levels[task["resolution"]]
     continuous = task["level"] == "continuous"
     eps = level.eps * task.get("eps_factor", 1.0)
     where = {"quad": task.get("quadrature"), "band_only": task.get("band_only", False)}
     s = prepare(scene, task["kernel"], level.h, eps, 5 if continuous else None, **where)
     coarse = prepare(scene, task["kernel"], level.h, eps, 3, **where) if continuous else None
-    flds = fields(scene)
+    flds = task_fields(task["scene"])
     conditions = boundary.Conditions.of(scene.field)
     n = len(s.x)
     regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
@@ -83,8 +83,6 @@ def run_task(task: dict) -> list[dict]:
 
 
 TIMINGS = ("setup_s", "assembly_s", "eval_s", "time_s")   # wall times: not reproducible
-
-
 _MEASURED = [f"{q}_{norm}_{region}" for q in ("err", "rel", "roundoff")
              for norm in ("linf", "l2") for region in ("band", "interior", "all")] + [
     "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "defect_linf_interior",
