@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomllib
+from lattice import cartesian_2d
 
 from sphverify.gate import load_expected
 from sphverify.kernels import get_kernel
@@ -43,15 +44,7 @@ def lattice_moment_1d(kernel: str, ratio: float) -> float:
 def cleary_defects(kernel: str, ratio: float) -> tuple[float, float]:
     """(a, b) = (4 T_xxxx - 3, 4 T_xxyy - 1), T_abcd = sum_j V K x_a x_b x_c x_d / r^2 over the
     2-D cartesian lattice (theory §3.3)."""
-    k = get_kernel(kernel)
-    eps = 1.0 / ratio
-    n = int(np.ceil(k.radius_scale * ratio)) + 1
-    x, y = (a.ravel() for a in np.meshgrid(np.arange(-n, n + 1) * eps,
-                                           np.arange(-n, n + 1) * eps, indexing="ij"))
-    r = np.hypot(x, y)
-    m = (r > 0) & (r < k.radius_scale)
-    x, y, r = x[m], y[m], r[m]
-    kk = -k.derivative(r, 1.0, 2) / r * eps**2
+    kk, x, y, r = cartesian_2d(kernel, ratio)
     return (4.0 * float(np.sum(kk * x**4 / r**2)) - 3.0,
             4.0 * float(np.sum(kk * x**2 * y**2 / r**2)) - 1.0)
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import sympy as sp
 import tomllib
+from lattice import cartesian_2d
 from scipy import integrate
 
 from sphverify import gate, library, study
@@ -22,15 +23,7 @@ RATIO, H_FINEST = 3.0, 0.025
 def _lattice_defects(kernel: str, ratio: float) -> tuple[float, float]:
     """(delta2, e4) of the 2-D cartesian lattice (docs/theory.md §3.4, §3.5): delta2 =
     sum V K x^2 - 1, e4 = 4 sum V K x^2 y^2 / r^2 - 1, from the kernel's shape alone."""
-    k = get_kernel(kernel)
-    eps = 1.0 / ratio
-    n = int(np.ceil(k.radius_scale * ratio)) + 1
-    x, y = (a.ravel() for a in np.meshgrid(np.arange(-n, n + 1) * eps,
-                                           np.arange(-n, n + 1) * eps, indexing="ij"))
-    r = np.hypot(x, y)
-    m = (r > 0) & (r < k.radius_scale)
-    x, y, r = x[m], y[m], r[m]
-    kk = -k.derivative(r, 1.0, 2) / r * eps**2
+    kk, x, y, r = cartesian_2d(kernel, ratio)
     return float(np.sum(kk * x**2)) - 1.0, 4.0 * float(np.sum(kk * x**2 * y**2 / r**2)) - 1.0
 
 

@@ -3,7 +3,8 @@ search per set; the scene's fields and FEM reference.
 
 ``prepare`` builds only what the scene's treatments name (no ghosts without a ghost treatment, no
 dummy layer, no wall quadrature unless asked); with ``gauss`` the sources are the Gauss nodes of the
-continuous formulation instead of the particles.
+continuous formulation instead of the particles. ``task_scene`` and ``task_fields`` give a task's
+scene and fields made once per worker process (every task of a scene carries the same dict).
 """
 
 from __future__ import annotations
