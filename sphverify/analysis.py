@@ -453,8 +453,8 @@ def _companion(ok: pd.DataFrame, col: str, extra: pd.DataFrame | None,
             if np.isfinite(value):
                 return Companion("continuous", float(h), value, float(own[h]))
     if extra is not None and len(extra):
-        for r in extra.sort_values("h").itertuples():
-            value = getattr(r, col)
-            if r.h in own and np.isfinite(value) and np.isfinite(own[r.h]):
-                return Companion("ratio", float(r.h), float(value), float(own[r.h]))
+        order = np.argsort(extra["h"].to_numpy(float), kind="stable")
+        for h, value in zip(extra["h"].to_numpy()[order], extra[col].to_numpy(float)[order]):
+            if h in own and np.isfinite(value) and np.isfinite(own[h]):
+                return Companion("ratio", float(h), float(value), float(own[h]))
     return None

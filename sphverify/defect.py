@@ -34,26 +34,14 @@ __all__ = ["taylor_defect"]
 
 def _moments(op: Assembled, dim: int, order: int) -> list[list[np.ndarray]]:
     """Per entry (a, c) the moment of degree ``order`` over every block: M0 (n,) with the self
-    term, M1 (n, d) or M2 (n, d, d)."""
+    term, M1 (n, d) or M2 (n, d, d), the blocks added in turn."""
     out = []
     for row in op.entries:
         cells = []
         for e in row:
-            n = len(e.diag)
-            m = e.diag.copy() if order == 0 else np.zeros((n,) + (dim,) * order)
+            m = e.diag.copy() if order == 0 else np.zeros((len(e.diag),) + (dim,) * order)
             for b, coef in zip(op.blocks, e.coef):
-                if order == 0:
-                    m += b.rowsum(coef)
-                    continue
-                xi = -np.asarray(b.dx)                    # y_j - x_i
-                for k in range(dim):
-                    ck = coef * xi[:, k]
-                    if order == 1:
-                        m[:, k] += b.rowsum(ck)
-                        continue
-                    for l in range(k, dim):
-                        m[:, k, l] += b.rowsum(ck * xi[:, l])
-                        m[:, l, k] = m[:, k, l]
+                m += b.rowsum(coef) if order == 0 else b.moments(coef, order)
             cells.append(m)
         out.append(cells)
     return out

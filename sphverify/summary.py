@@ -21,14 +21,16 @@ def _wrap(text: str, indent: str = "    ") -> list[str]:
                          break_on_hyphens=False)
 
 
-def _disagreements(rows, expectations) -> list[str]:
-    out = []
+def _disagreements(head, expectations) -> dict[str, list[str]]:
+    """Per scene, the headline rows of ``head`` that fall short of an expectation, described."""
+    out: dict[str, list[str]] = {}
     for e in expectations:
-        for r in rows[e.selects(rows)].itertuples():
+        for r in head[e.selects(head)].itertuples():
             why = e.shortfall(r)
             if why:
-                out.append(f"{r.kernel} {r.level} {r.operator}/{r.variant} {r.treatment} "
-                           f"{r.region}: {why}")
+                out.setdefault(r.scene, []).append(
+                    f"{r.kernel} {r.level} {r.operator}/{r.variant} {r.treatment} "
+                    f"{r.region}: {why}")
     return out
 
 
@@ -36,13 +38,14 @@ def lines(study, out, expectations=None) -> list[str]:
     """The summary of ``study`` (written to the folder ``out``), checked against
     ``expectations`` (a list of gate.Expectation) where given."""
     head = headline(study.orders)
+    differs = _disagreements(head, expectations or [])
     text = []
     for scene in study.scene_names:
         rows = head[head.scene == scene]
         counts = rows.verdict.value_counts()
         tally = ", ".join(f"{n} {v}" for v, n in sorted(counts.items(), key=lambda c: -c[1]))
         text += _wrap(f"{scene}: {len(rows)} headline rows: {tally or 'none'}")
-        off = _disagreements(rows, expectations or [])
+        off = differs.get(scene, [])
         for d in off[:SHOWN]:
             text += _wrap(f"  differs from its prediction: {d}", "      ")
         if len(off) > SHOWN:

@@ -117,3 +117,54 @@ def test_3d_interior_floor_of_the_truncated_interpolation(kernel, make_scene_dic
     inner = ~s.band
     assert inner.any()
     np.testing.assert_allclose(got[inner], abs(delta0) * np.abs(u[inner]), rtol=1e-6)
+
+
+def _numpy_moments(op, dim, order):
+    """The moments by numpy products and row sums, term by term (the formula of defect.py)."""
+    out = []
+    for row in op.entries:
+        cells = []
+        for e in row:
+            m = e.diag.copy() if order == 0 else np.zeros((len(e.diag),) + (dim,) * order)
+            for b, coef in zip(op.blocks, e.coef):
+                rows = b.pairs.rows
+                xi = -np.asarray(b.dx)
+                if order == 0:
+                    m += np.bincount(rows, coef, len(m))
+                for k in range(dim if order else 0):
+                    ck = coef * xi[:, k]
+                    if order == 1:
+                        m[:, k] += np.bincount(rows, ck, len(m))
+                    for l in range(k, dim if order == 2 else k):
+                        m[:, k, l] += np.bincount(rows, ck * xi[:, l], len(m))
+                        m[:, l, k] = m[:, k, l]
+            cells.append(m)
+        out.append(cells)
+    return out
+
+
+@pytest.mark.parametrize("treatment", ["ghost-antisymmetric", "shepard"])
+@pytest.mark.parametrize("op,variant", [("gradient", "corrected"), ("laplacian", "morris"),
+                                        ("divergence", "difference")])
+def test_compiled_moments_equal_the_numpy_sums(make_scene_dict, treatment, op, variant):
+    """The compiled moment pass (one pass per block, every component at once) gives the sums of
+    numpy's per-component products to round-off on a jittered set with mirror images."""
+    from sphverify.defect import _moments
+
+    d = make_scene_dict(2, domain={"bounds": [[0.0, 1.0], [0.0, 0.6]]},
+                        field={"u": "x*y", "v": ["x*y", "x - y*y"]},
+                        discretization={"kernels": ["wendland-c2"], "h": [0.1, 0.05],
+                                        "h_over_eps": 2.3, "lattice": "jittered", "seed": 3},
+                        study={"operators": [op], "treatments": [treatment]})
+    scene = sv.scene_from_dict(d)
+    lv = scene.levels[0]
+    s = study.prepare(scene, "wendland-c2", lv.h, lv.eps)
+    field = AnalyticField.from_text(d["field"]["v" if op == "divergence" else "u"], 2)
+    blocks, _ = sv.boundary.closure(sv.boundary.get_treatment(treatment), s, field, False)
+    assembled = operators.assemble(operators.get_operator(op, variant), blocks, s.x)
+    for order in (0, 1, 2):
+        got, want = _moments(assembled, 2, order), _numpy_moments(assembled, 2, order)
+        for g_row, w_row in zip(got, want):
+            for g, w in zip(g_row, w_row):
+                scale = np.max(np.abs(w))
+                assert np.max(np.abs(g - w)) <= 1e-12 * scale

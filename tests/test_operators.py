@@ -178,3 +178,16 @@ def test_gradient_forms_coincide_in_the_interior_of_an_aligned_lattice(kernel, m
            for v in ("standard", "difference", "symmetric")}
     np.testing.assert_allclose(got["difference"], got["standard"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(got["symmetric"], got["standard"], rtol=0, atol=1e-12)
+
+
+def test_rowcombine_is_the_numpy_row_combination_bit_for_bit(jittered_2d):
+    """Block.rowcombine (the corrected forms' L_i sum) gives the bits of numpy's
+    sum(weights[rows, k] * data[k]) for 1, 2 and 3 terms."""
+    _, _, s = jittered_2d
+    b = operators.block(s.x, s.x, s.volume, get_kernel("wendland-c2"), 0.1)
+    rng = np.random.default_rng(5)
+    data = [rng.standard_normal(b.pairs.n_pairs) for _ in range(3)]
+    weights = rng.standard_normal((b.n_targets, 3))
+    for m in (1, 2, 3):
+        want = sum(weights[b.pairs.rows, k] * data[k] for k in range(m))
+        assert np.array_equal(b.rowcombine(weights[:, :m], data[:m]), want)

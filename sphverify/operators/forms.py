@@ -44,8 +44,7 @@ def _entry(blocks: list[Block], coef: Callable[[Block], np.ndarray], self_sign: 
 
 def _combine(entries: list[Entry], weights: np.ndarray, blocks: list[Block]) -> Entry:
     """sum_k diag(weights[:, k]) entry_k: a row-wise linear combination of entries."""
-    coef = [sum(weights[b.pairs.rows, k] * e.coef[ib] for k, e in enumerate(entries))
-            for ib, b in enumerate(blocks)]
+    coef = [b.rowcombine(weights, [e.coef[ib] for e in entries]) for ib, b in enumerate(blocks)]
     return Entry(coef, sum(weights[:, k] * e.diag for k, e in enumerate(entries)))
 
 
@@ -80,12 +79,12 @@ def _moment_inverse(blocks: list[Block], dim: int) -> np.ndarray:
     moment is the integral of grad(y - x_i) W = gamma I and L = I/gamma."""
     M = np.zeros((blocks[0].n_targets, dim, dim))
     for b in blocks:
+        if b.channel == "volume":     # (f xi_k) xi_m = (f dx_k) dx_m, bit for bit
+            M -= b.moments(b.f, 2, full=True)
+            continue
         for k in range(dim):
             for m in range(dim):
-                if b.channel == "volume":
-                    M[:, k, m] -= b.rowsum(b.f * b.dx[:, k] * b.dx[:, m])
-                else:
-                    M[:, k, m] -= b.rowsum(_grad_kernel(b, k) * b.dx[:, m])
+                M[:, k, m] -= b.rowsum(_grad_kernel(b, k) * b.dx[:, m])
     return np.linalg.inv(M)
 
 
@@ -130,8 +129,9 @@ def _morris(blocks, dim, x_t):
 
 def _cleary(blocks, dim, x_t):
     r2 = [np.einsum("ij,ij->i", b.dx, b.dx) for b in blocks]
-    fr = {id(b): -2.0 * (dim + 2) * b.f / np.where(q > 0, q, 1.0) for b, q in zip(blocks, r2)}
-    return Assembled([[_entry(blocks, lambda b, a=a, c=c: fr[id(b)] * b.dx[:, a] * b.dx[:, c], -1.0)
+    xx = {id(b): b.outer(-2.0 * (dim + 2) * b.f / np.where(q > 0, q, 1.0))
+          for b, q in zip(blocks, r2)}
+    return Assembled([[_entry(blocks, lambda b, a=a, c=c: xx[id(b)][a, c], -1.0)
                        for c in range(dim)] for a in range(dim)], blocks)
 
 

@@ -101,6 +101,32 @@ class Block:
             out += list(res[:m])
         return out
 
+    def moments(self, data: np.ndarray, order: int, full: bool = False) -> np.ndarray:
+        """Per target the moment of ``data`` over its pairs in xi = y_j - x_i: sum_j d_ij xi_a
+        (order 1, (n, d)) or sum_j (d_ij xi_a) xi_b (order 2, (n, d, d); the upper triangle
+        mirrored unless ``full``), each sum in the pairs' order -- the numbers of
+        ``rowsum(data * xi[:, a] * xi[:, b])`` without its per-pair temporaries."""
+        sums = pick(_csr_moments, len(data))(self.pairs.indptr, np.ascontiguousarray(data, float),
+                                             np.asarray(self.dx), order, full)
+        return sums[:, :, 0] if order == 1 else sums
+
+    def outer(self, data: np.ndarray) -> np.ndarray:
+        """(d, d, npairs): (data_ij dx_a) dx_b on every pair, the numbers of
+        ``data * dx[:, a] * dx[:, b]`` in one pass."""
+        out = np.empty((self.dx.shape[1],) * 2 + (len(data),))
+        pick(_outer, len(data))(np.ascontiguousarray(data, float), np.asarray(self.dx), out)
+        return out
+
+    def rowcombine(self, weights: np.ndarray, data: list[np.ndarray]) -> np.ndarray:
+        """sum_k weights_ik data_k,ij over the pairs, k < 3, added in k's order: the numbers of
+        ``sum(weights[rows, k] * data[k] for k)`` without its per-pair temporaries."""
+        m = len(data)
+        group = list(data) + [data[0]] * (3 - m)
+        out = np.empty(self.pairs.n_pairs)
+        pick(_csr_rowcombine, len(out))(self.pairs.indptr, np.ascontiguousarray(weights, float),
+                                        *group, m, out)
+        return out
+
     def scaled(self, row_factor: np.ndarray | None = None,
                source_mask: np.ndarray | None = None) -> "Block":
         """Rows scaled by ``row_factor`` (Shepard) and/or pairs to masked-out sources zeroed:
@@ -181,6 +207,60 @@ def _csr_rowsum_py(indptr, data):
 _csr_rowsum = both(_csr_rowsum_py)
 
 
+def _csr_moments_py(indptr, data, dx, order, full):
+    """out[i, a, b] = sum_k (data_k xi_k,a) xi_k,b (order 2; b >= a unless ``full``, the rest
+    mirrored) or out[i, a, 0] = sum_k data_k xi_k,a (order 1), xi = -dx, summed in k's order."""
+    n, d = len(indptr) - 1, dx.shape[1]
+    out = np.zeros((n, d, d))
+    for i in numba.prange(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            for a in range(d):
+                ca = data[k] * -dx[k, a]
+                if order == 1:
+                    out[i, a, 0] += ca
+                    continue
+                for b in range(0 if full else a, d):
+                    out[i, a, b] += ca * -dx[k, b]
+        if order == 2 and not full:
+            for a in range(d):
+                for b in range(a):
+                    out[i, a, b] = out[i, b, a]
+    return out
+
+
+_csr_moments = both(_csr_moments_py)
+
+
+def _outer_py(data, dx, out):
+    """out[a, b, k] = (data_k dx_k,a) dx_k,b."""
+    n, d = dx.shape
+    for k in numba.prange(n):
+        for a in range(d):
+            ca = data[k] * dx[k, a]
+            for b in range(d):
+                out[a, b, k] = ca * dx[k, b]
+
+
+_outer = both(_outer_py)
+
+
+def _csr_rowcombine_py(indptr, weights, d0, d1, d2, m, out):
+    """out_ij = 0 + weights_i0 d0_ij [+ weights_i1 d1_ij [+ weights_i2 d2_ij]] (m terms)."""
+    n = len(indptr) - 1
+    for i in numba.prange(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            s = 0.0
+            s += weights[i, 0] * d0[k]
+            if m > 1:
+                s += weights[i, 1] * d1[k]
+            if m > 2:
+                s += weights[i, 2] * d2[k]
+            out[k] = s
+
+
+_csr_rowcombine = both(_csr_rowcombine_py)
+
+
 def _csr_scale_py(indptr, indices, w, f, row_factor, source_mask, w_out, f_out):
     """w_out, f_out = s w, s f with s_ij = row_factor_i source_mask_j (an empty array: 1)."""
     n = len(indptr) - 1
@@ -242,6 +322,12 @@ def warm_up() -> None:
         rowsum(indptr, data)
         scale(indptr, indices, data, data, data, data, out[0], out[1])
         product(data, data, out[0])
+    dx, weights, tensor = np.zeros((2, 2)), np.ones((1, 3)), np.zeros((2, 2, 2))
+    for moments, outer, rowcombine in zip(_csr_moments, _outer, _csr_rowcombine):
+        for dxk in (dx, dx.T):          # both layouts of the blocks' dx: (n, d) and (d, n).T
+            moments(indptr, data, dxk, 2, False)
+            outer(data, dxk, tensor)
+        rowcombine(indptr, weights, data, data, data, 3, out[0])
 
 
 def block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, kernel: Kernel, h: float) -> Block:

@@ -209,7 +209,7 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
                   "time_s": s.seconds + t_assemble + t_eval, "status": "ok"}
 
 
-def median_seconds(fn, repeats: int = 5, budget: float = 0.5) -> float:
+def median_seconds(fn, repeats: int = 3, budget: float = 0.25) -> float:
     """The median wall time of ``fn()`` over up to ``repeats`` calls, made while they have
     taken less than ``budget`` seconds together (at least one). The compiled loops are loaded
     before the first case (:func:`warm_up`), so no call carries their compilation; the median
