@@ -20,6 +20,8 @@ from .paths import one_line, replace_files, slug, temp_dir
 
 __all__ = ["write_report", "headline", "markdown", "disagreements"]
 
+FIGURES_PER_WORKER = 8   # below this many figures per core they are drawn in this process
+
 CASE = ["scene", "kernel", "operator", "variant", "treatment", "level", "path"]
 DISAGREE = 0.5     # observed and predicted orders further apart than this disagree
 
@@ -367,22 +369,38 @@ def _figure(g: pd.DataFrame, title: str, x: str, path: Path) -> None:
     fig.savefig(path, dpi=72)
 
 
-def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[str]:
-    """One figure per (scene, kernel, path, level): a panel per operator/variant, a colour per
-    treatment, band L-infinity solid, interior dashed. ``x = "abscissa"``: error against h (or
-    eps), with slope triangles 1 and 2 at the fine end; ``x = "time_s"``: error against run time
-    (work-precision: lower left is better)."""
-    names = []
+def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[tuple]:
+    """The figures to draw, one per (scene, kernel, path, level): (rows, title, x, path) for
+    :func:`_figure` -- a panel per operator/variant, a colour per treatment, band L-infinity solid,
+    interior dashed. ``x = "abscissa"``: error against h (or eps), with slope triangles 1 and 2
+    at the fine end; ``x = "time_s"``: error against run time (work-precision: lower left is
+    better)."""
+    jobs = []
     for (scene, kernel, path, level), g in results.groupby(["scene", "kernel", "path", "level"],
                                                            sort=True):
         against = ("run time [s]" if x == "time_s" else "eps" if path == "fixed-h" else "h")
         title = (one_line(f"{scene}, {kernel}, {path}, {level}", 120) +
                  f": L-inf error vs {against} (band solid, interior dashed)")
         stem = slug(f"{scene}_{kernel}_{path}_{level}") + ("_time" if x == "time_s" else "")
-        name = f"figures/{stem}.png"
-        _figure(g, title, x, folder / name)
-        names.append(name)
-    return names
+        jobs.append((g, title, x, folder / "figures" / f"{stem}.png"))
+    return jobs
+
+
+def _draw(jobs: list[tuple]) -> None:
+    """Draw the figures ``jobs`` (:func:`_figures`): on every core, each figure in a spawned
+    process of its own pool, when there are enough of them to pay for the pool (a worker's
+    start, matplotlib's import, is about one figure's time); one after another otherwise. The
+    files are the same either way."""
+    workers = min(os.cpu_count() or 1, len(jobs) // FIGURES_PER_WORKER)
+    if workers < 2:
+        for job in jobs:
+            _figure(*job)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(_figure, *zip(*jobs), chunksize=4))
 
 
 def _levels(results: pd.DataFrame) -> pd.DataFrame:
@@ -402,7 +420,9 @@ def write_report(study, out: str | Path, figures: bool = True) -> Path:
         levels = _levels(study.results)
         if figures:
             (tmp / "figures").mkdir()
-            names = _figures(levels, tmp) + _figures(levels, tmp, x="time_s")
+            jobs = _figures(levels, tmp) + _figures(levels, tmp, x="time_s")
+            _draw(jobs)
+            names = [f"figures/{job[-1].name}" for job in jobs]
         study.results.to_csv(tmp / "results.csv", index=False)
         study.orders.to_csv(tmp / "orders.csv", index=False)
         written = ["results.csv", "orders.csv", "report.md"]

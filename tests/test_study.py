@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from unittest import mock
 
@@ -283,3 +284,21 @@ def test_a_numerical_failure_is_a_failed_row_not_a_traceback(monkeypatch):
     o = study.orders
     assert (o[o.variant == "corrected"].verdict == "no-data").all()
     assert (o[o.operator == "interpolation"].verdict != "no-data").all()
+
+
+def test_the_worker_environment_is_set_for_the_pool_and_taken_back(monkeypatch):
+    """Spawned workers start without numpy's huge-page advice and with glibc keeping freed
+    memory (study.sweep.WORKER_ENVIRONMENT); a value the user set is kept, and the parent's
+    environment is as before once the pool is gone."""
+    from sphverify.study import sweep
+
+    monkeypatch.delenv("NUMPY_MADVISE_HUGEPAGE", raising=False)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "12345")
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    with sweep._mapper("processes", 1, None):
+        assert os.environ["NUMPY_MADVISE_HUGEPAGE"] == "0"
+        assert os.environ["MALLOC_MMAP_THRESHOLD_"] == str(32 << 20)
+        assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "12345"
+    assert "NUMPY_MADVISE_HUGEPAGE" not in os.environ
+    assert "MALLOC_MMAP_THRESHOLD_" not in os.environ
+    assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "12345"

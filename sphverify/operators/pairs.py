@@ -209,18 +209,24 @@ _csr_rowsum = both(_csr_rowsum_py)
 
 def _csr_moments_py(indptr, data, dx, order, full):
     """out[i, a, b] = sum_k (data_k xi_k,a) xi_k,b (order 2; b >= a unless ``full``, the rest
-    mirrored) or out[i, a, 0] = sum_k data_k xi_k,a (order 1), xi = -dx, summed in k's order."""
+    mirrored) or out[i, a, 0] = sum_k data_k xi_k,a (order 1), xi = -dx, summed in k's order
+    (a row's pairs read once per component: they are in cache, and the sum stays in a
+    register)."""
     n, d = len(indptr) - 1, dx.shape[1]
     out = np.zeros((n, d, d))
     for i in numba.prange(n):
-        for k in range(indptr[i], indptr[i + 1]):
-            for a in range(d):
-                ca = data[k] * -dx[k, a]
-                if order == 1:
-                    out[i, a, 0] += ca
-                    continue
-                for b in range(0 if full else a, d):
-                    out[i, a, b] += ca * -dx[k, b]
+        for a in range(d):
+            if order == 1:
+                s = 0.0
+                for k in range(indptr[i], indptr[i + 1]):
+                    s += data[k] * -dx[k, a]
+                out[i, a, 0] = s
+                continue
+            for b in range(0 if full else a, d):
+                s = 0.0
+                for k in range(indptr[i], indptr[i + 1]):
+                    s += data[k] * -dx[k, a] * -dx[k, b]
+                out[i, a, b] = s
         if order == 2 and not full:
             for a in range(d):
                 for b in range(a):
@@ -232,13 +238,13 @@ _csr_moments = both(_csr_moments_py)
 
 
 def _outer_py(data, dx, out):
-    """out[a, b, k] = (data_k dx_k,a) dx_k,b."""
+    """out[a, b, k] = (data_k dx_k,a) dx_k,b, one component at a time (contiguous writes)."""
     n, d = dx.shape
-    for k in numba.prange(n):
-        for a in range(d):
-            ca = data[k] * dx[k, a]
-            for b in range(d):
-                out[a, b, k] = ca * dx[k, b]
+    for a in range(d):
+        for b in range(d):
+            o = out[a, b]
+            for k in numba.prange(n):
+                o[k] = data[k] * dx[k, a] * dx[k, b]
 
 
 _outer = both(_outer_py)

@@ -243,6 +243,32 @@ def _executor_of(executor):
     return executor
 
 
+# The environment a worker process starts in (a variable the user has set is left as it is).
+# Most arrays of a case are per-pair tables of tens to hundreds of MB that live for one operator.
+# glibc serves each from a fresh mmap and returns it on free, so every one is page-faulted in
+# anew, and numpy asks for transparent huge pages on them, so each fault may first compact
+# memory. Measured on the default suite, cold, 2 workers: 3 min 07 s as is, 2 min 47 s without
+# numpy's huge-page advice, 2 min 37 s with glibc also keeping freed memory for reuse (system
+# time 57 s -> 26 s). A worker then holds its largest case's memory until it exits, which is
+# what the memory budget (``budget``) already charges it.
+WORKER_ENVIRONMENT = {"NUMPY_MADVISE_HUGEPAGE": "0",
+                      "MALLOC_MMAP_THRESHOLD_": str(32 << 20),   # glibc's largest allowed
+                      "MALLOC_TRIM_THRESHOLD_": str(1 << 34)}
+
+
+@contextlib.contextmanager
+def _worker_environment():
+    """:data:`WORKER_ENVIRONMENT` in os.environ while the block runs (spawned workers start
+    from it), the previous values back afterwards."""
+    added = {k: v for k, v in WORKER_ENVIRONMENT.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 @contextlib.contextmanager
 def _mapper(executor: str | Executor, workers: int, vtu: str | None):
     """A function task -> its future on ``executor`` (:func:`_gathered` takes the results; a
@@ -259,22 +285,24 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None):
         yield lambda task: executor.submit(_run_one, task)
         return
     # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_start, initargs=(os.getpid(), vtu))
+    with _worker_environment():
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_worker_start, initargs=(os.getpid(), vtu))
 
-    def submit(task: dict):
-        with _sigint_ignored():
-            return pool.submit(_run_one, task)
+        def submit(task: dict):
+            with _sigint_ignored():
+                return pool.submit(_run_one, task)
 
-    try:
-        yield submit
-    except BrokenProcessPool:
-        _stop(pool)
-        raise RunError("a worker process died (killed, or out of memory): no results") from None
-    except BaseException:
-        _stop(pool)
-        raise
-    pool.shutdown()
+        try:
+            yield submit
+        except BrokenProcessPool:
+            _stop(pool)
+            raise RunError("a worker process died (killed, or out of memory): no results") \
+                from None
+        except BaseException:
+            _stop(pool)
+            raise
+        pool.shutdown()
 
 
 class _Sweep:
