@@ -9,14 +9,16 @@ peak memory is, per neighbour pair (fluid and image sources together),
 where the coefficient arrays kept are the entries of the largest operator form (n_out x n_in: 1
 for an interpolation, d for a gradient or divergence, d^2 for the Cleary Laplacian; a task holds
 one form's tables at a time) times the number of distinct ways the treatments close the support
-(plain sums, Shepard rows, ghosts: each has its own assembled operators), TRANSIENT is the peak of
-building one block (distances, kernel values, slopes), and MARGIN = 1.3 covers the temporaries of
-building and measuring a form (corrected moments, round-off level, reference error, lattice
-defect). Measured on the current code (the peak resident memory of one task minus the memory
-before it, over its pairs) for 18 tasks (1-3-D; interpolation, gradients + Laplacian, every
-form; one and three closings), the peaks were 29-318 bytes a pair and at most 1.27 times the
-formula without MARGIN (1-D gradients with three closings); ``tests/test_hostile.py`` measures
-one task against it. The pairs are bounded per target by the support ball and by all the sources
+(``Treatment.closing``: plain sums, Shepard rows, mirror images, a dummy layer, wall nodes, each
+renormalised or not: each has its own assembled operators), plus two per renormalised closing
+(its rows' scaled copies of w and f). TRANSIENT is the peak of building one block (distances,
+kernel values, slopes), and MARGIN = 1.3 covers the temporaries of building and measuring a
+form (round-off level, reference error). Measured on the current code (the peak resident
+memory of one task minus the memory before it) for the finest tasks of eight 1-D and 2-D library
+scenes and the task of ``tests/test_hostile.py``, the peaks were 0.58-1.07 times the formula
+without MARGIN (1.07: catalogue-1d, 14 treatments closing the support in 8 ways, 5
+renormalised). Counting the closings by (ghosts, Shepard) alone, as before, had estimated 105 MB
+for that task's 188 MB. The pairs are bounded per target by the support ball and by all the sources
 there are -- the domain, widened on every axis that has images (periodic copies, or mirror ghosts
 when a treatment uses them) by min(support, length) on each side -- so a support wider than the
 domain is not counted as empty space; a ball cut by a wall without images counts whole, so the
@@ -24,10 +26,15 @@ estimate is up to twice the peak of a 3-D truncation-only task (on the safe side
 closes: ``h_over_eps = 3000`` with h = 0.25 on a unit interval had ~1.1e8 pairs, under an old
 limit of 1.5e8 pairs that assumed ~67 bytes a pair; at 80-180 bytes a pair it needed 9-26 GB.
 
-At the continuous level the sources are the quadrature's nodes, 5^d and 3^d per cell; a
-treatment whose dummy values are interpolated from the fluid (Adami's Shepard sums, Marrone's
-MLS) adds that interpolation's pairs at every node of the layer (``_layer_pairs``), about
-(support / cell)^d times the fluid block's in 2-D.
+At the continuous level the sources are the quadrature's nodes, 5^d and 3^d per cell. At either
+level a treatment whose dummy values are interpolated from the fluid (Adami's Shepard sums,
+Marrone's MLS) adds that interpolation's pairs at every node of the layer (``_layer_pairs``),
+about (support / cell)^d times the fluid block's in 2-D at the continuous level; and the
+boundary-integral family adds its wall quadrature's pairs (``_wall_pairs``), ~1e3 nodes for
+every target near a wall in 3-D. Without those two, catalogue-box3d's coarsest task was
+estimated at 125 MB against a measured peak of 1100 MB (of which Marrone's MLS moments, then
+built from per-pair (d+1)^2 products, were 930 MB; by the compiled moments now, 507 MB); with
+them, 1073 MB against 674 MB.
 """
 
 from __future__ import annotations
@@ -128,18 +135,35 @@ def _layer_pairs(geo, radius: float, density: float, dim: int) -> float:
     return layer_volume(geo, radius) * density * _BALL[dim] * radius**dim * density
 
 
+def _wall_pairs(geo, n: float, lv, kernel, radius: float, dim: int) -> float:
+    """The pairs of the wall quadrature (boundary/walls.py) of the boundary-integral family: a
+    value and a flux node block, each with ``walls.nodes_per_target`` nodes for every target
+    within the support of a wall (at most the particles of a layer of the support's depth, on
+    each wall: ``particles.layer_volume``), no target nearer a wall than a quarter spacing.
+    In 3-D these are ~1e3 nodes a target: measured on catalogue-box3d at h = 0.072 (2500
+    targets), 1.2e6 pairs in each block beside 2.2e6 particle pairs."""
+    from .boundary import walls
+    from .particles import layer_volume
+
+    near = min(n, layer_volume(geo, radius) / lv.eps**dim) if dim > 1 else 2.0
+    return 2.0 * near * walls.nodes_per_target(dim, kernel, lv.h, 0.25 * lv.eps)
+
+
 def estimates(scene) -> list[Estimate]:
     """The size of every task of ``scene`` (``study.tasks`` order)."""
     dim = scene.dim
     geo = make_domain(scene.domain)
     lo, hi = geo.lo, geo.hi
-    closings = {(boundary.TREATMENTS[t].ghosts, boundary.TREATMENTS[t].shepard)
-                for t in scene.treatments}
-    ghosts = any(g for g, _ in closings)
+    treatments = [boundary.TREATMENTS[t] for t in scene.treatments]
+    closings = {t.closing for t in treatments}
+    renormalised = {t.closing for t in treatments if t.renormalise is not None}
+    ghosts = any(t.ghosts for t in treatments)
     periodic = scene.domain.get("periodic", [False] * dim)
     images = [bool(p) or ghosts for p in periodic]
-    arrays = len(closings) * max(_entries(operators.OPERATORS[k], dim) for k in scene.operators)
+    arrays = (len(closings) * max(_entries(operators.OPERATORS[k], dim) for k in scene.operators)
+              + 2 * len(renormalised))
     per_pair = bytes_per_pair(dim, arrays)
+    walled = any("wall" in t.sources for t in treatments)
     interpolated = sum(1 for t in scene.treatments if "layer" in boundary.TREATMENTS[t].sources
                        and boundary.TREATMENTS[t].values is not None)
     out = []
@@ -149,6 +173,7 @@ def estimates(scene) -> list[Estimate]:
                 radius = KERNELS[kernel].support(lv.h)
                 if level == "discrete":
                     n, pairs = _pairs(scene, lo, hi, lv.eps, radius, lv.eps**-dim, images)
+                    pairs += interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim)
                     key = f"discretization (level {i})"
                 else:                     # 5-point and 3-point Gauss nodes, cells ~h/quadrature
                     cell = _cell(scene, lv, geo)
@@ -158,6 +183,8 @@ def estimates(scene) -> list[Estimate]:
                         n, p = _pairs(scene, lo, hi, lv.eps, radius, density, images)
                         pairs += p + interpolated * _layer_pairs(geo, radius, density, dim)
                     key = f"study.quadrature (continuous level {i})"
+                if walled:
+                    pairs += _wall_pairs(geo, n, lv, KERNELS[kernel], radius, dim)
                 task = f"kernel {kernel}, h = {lv.h:g}, eps = {lv.eps:g}, {level}"
                 out.append(Estimate(key, task, n, pairs, pairs * per_pair))
     return out

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 from cli_scenes import TINY
 
-from sphverify import boundary, budget, paths
+from sphverify import boundary, budget, library, paths
 from sphverify.cli import main
 from sphverify.kernels import KERNELS
 
@@ -670,15 +670,18 @@ def status(key):
             return int(line.split()[1]) * 1024
 base = status("VmRSS")
 open("/proc/self/clear_refs", "w").write("5")
-study.run_task(study.tasks(scene)[0])
-print(status("VmHWM") - base, budget.estimates(scene)[0].bytes)
+i = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+study.run_task(study.tasks(scene)[i])
+print(status("VmHWM") - base, budget.estimates(scene)[i].bytes)
 """
 
 
 @linux_only
 def test_the_memory_estimate_bounds_a_measured_task(tmp_path):
     """One task of ~8e5 pairs (2-D, three closings, gradients and a Laplacian): its measured
-    peak is below the estimate, and not by more than a third."""
+    peak is below the estimate, and above half of it (the model is an upper bound: on the nine
+    tasks measured for sphverify/budget.py the peaks were 0.58-1.07 of the formula without its
+    margin; here 0.77)."""
     scene = tmp_path / "m.toml"
     scene.write_text(sub("h = [0.3, 0.2]\nh_over_eps = 2.0", "h = [0.1, 0.05]\nh_over_eps = 5.0",
                          GOOD2).replace('["interpolation", "divergence/difference"]',
@@ -687,7 +690,20 @@ def test_the_memory_estimate_bounds_a_measured_task(tmp_path):
     proc = subprocess.run([sys.executable, "-c", MEASURE, str(scene)], capture_output=True,
                           text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
     peak, estimate = map(float, proc.stdout.split())
-    assert 0.67 * estimate < peak <= estimate, (peak, estimate)
+    assert 0.5 * estimate < peak <= estimate, (peak, estimate)
+
+
+@linux_only
+def test_every_way_a_treatment_closes_the_support_is_charged():
+    """catalogue-1d's finest task: 14 treatments closing the support in 8 ways, 5 of them
+    renormalised, each with its own coefficient tables and scaled pair values. Counted by
+    (ghosts, Shepard) as before, that was 4 closings and an estimate of 105 MB for a measured
+    peak of 188-206 MB; each closing is now charged."""
+    proc = subprocess.run([sys.executable, "-c", MEASURE,
+                           str(library.scene_file("catalogue-1d")), "3"], capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    peak, estimate = map(float, proc.stdout.split())
+    assert peak <= estimate, (peak, estimate)
 
 
 def test_workers_are_fitted_to_the_memory_limit(make_scene_dict):
@@ -706,3 +722,15 @@ def test_workers_are_fitted_to_the_memory_limit(make_scene_dict):
                                         ("8e9", 8 * 10**9), ("64k", 64 * 2**10)])
 def test_parse_size(text, size):
     assert budget.parse_size(text) == size
+
+
+@linux_only
+def test_the_wall_quadrature_and_the_dummy_interpolation_are_charged():
+    """catalogue-box3d's coarsest task (3-D slab, 14 treatments): the boundary integrals' wall
+    nodes (~1e3 per target near a wall) and the MLS/Shepard interpolation at the dummy layer
+    are pairs the task holds. Without them the estimate was 125 MB for a peak of 1100 MB."""
+    proc = subprocess.run([sys.executable, "-c", MEASURE,
+                           str(library.scene_file("catalogue-box3d")), "0"], capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    peak, estimate = map(float, proc.stdout.split())
+    assert peak <= estimate, (peak, estimate)

@@ -24,8 +24,12 @@ def _clock(monkeypatch, durations: list[float], calls: list[int]):
 
 def test_median_leaves_out_a_slow_first_call(monkeypatch):
     calls: list[int] = []
+    fn = _clock(monkeypatch, [0.1, 0.01, 0.01, 9.0], calls)
+    assert study.median_seconds(fn) == pytest.approx(0.01)      # 3 calls by default
+    assert len(calls) == 3
+    calls.clear()
     fn = _clock(monkeypatch, [0.3, 0.01, 0.01, 0.02, 0.01, 9.0], calls)
-    assert study.median_seconds(fn) == pytest.approx(0.01)
+    assert study.median_seconds(fn, repeats=5, budget=0.5) == pytest.approx(0.01)
     assert len(calls) == 5
 
 

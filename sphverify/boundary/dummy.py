@@ -96,9 +96,10 @@ def mls_weights(ctx, z: np.ndarray) -> sp.csr_matrix:
     b, index = _query(ctx, z)
     rows, d = b.pairs.rows, z.shape[1]
     p = np.concatenate([np.ones((len(rows), 1)), -b.dx], axis=1)      # (1, x_f - z)
-    outer = (b.w[:, None, None] * p[:, :, None] * p[:, None, :]).reshape(len(rows), -1)
-    M = np.stack([np.bincount(rows, weights=col, minlength=len(z)) for col in outer.T],
-                 axis=1).reshape(len(z), d + 1, d + 1)
+    M = np.empty((len(z), d + 1, d + 1))      # sum_f w p p^T, by the blocks' compiled moments
+    M[:, 0, 0] = b.rowsum(b.w)
+    M[:, 0, 1:] = M[:, 1:, 0] = b.moments(b.w, 1)
+    M[:, 1:, 1:] = b.moments(b.w, 2, full=True)
     first = np.linalg.solve(M, np.broadcast_to(np.eye(d + 1)[0], (len(z), d + 1))[..., None])
     data = b.w * np.einsum("ik,ik->i", p, first[rows, :, 0])
     return sp.csr_matrix((data, (rows, index[b.pairs.indices])), shape=(len(z), len(ctx.y)))

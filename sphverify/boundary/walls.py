@@ -38,7 +38,7 @@ import numpy as np
 from ..geometry import Box, Polygon, Sphere
 from ..neighbors import INDEX, Pairs
 
-__all__ = ["WallNodes", "wall_nodes", "exact_gamma", "pieces", "slab"]
+__all__ = ["WallNodes", "wall_nodes", "nodes_per_target", "exact_gamma", "pieces", "slab"]
 
 _G8 = np.polynomial.legendre.leggauss(8)
 _G16 = np.polynomial.legendre.leggauss(16)
@@ -199,6 +199,20 @@ def _plane_nodes(face, x: np.ndarray, reach: float, knots: np.ndarray):
     area = np.repeat((w * rho)[..., None] * (2.0 * np.pi / _ANGLES), _ANGLES, axis=2)
     shape = (len(idx), rho.shape[1] * _ANGLES)
     return idx, pos.reshape(shape + (3,)), area.reshape(shape)
+
+
+def nodes_per_target(dim: int, kernel, h: float, nearest: float) -> int:
+    """The most nodes ``wall_nodes`` gives one target on one wall piece (an upper bound, for
+    the memory estimate), when no target is closer to a wall than ``nearest``: 1 in 1-D; 8 Gauss
+    points on each panel between the breaks -- the knots and the graded offsets (``_graded``),
+    on both sides of the foot in 2-D -- times ``_ANGLES`` around the foot in 3-D."""
+    if dim == 1:
+        return 1
+    reach = kernel.support(h)
+    grades = int(np.clip(np.ceil(np.log2(reach / max(nearest, 1e-12 * reach))), 0, 48)) + 2
+    breaks = len(_knots(kernel, h)) + grades
+    g = len(_G8[0])
+    return g * (2 * breaks + 1) if dim == 2 else g * (breaks + 1) * _ANGLES
 
 
 def wall_nodes(domain, x: np.ndarray, kernel, h: float) -> WallNodes:
