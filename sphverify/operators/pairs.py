@@ -239,7 +239,7 @@ _csr_moments = both(_csr_moments_py)
 
 def _outer_py(data, dx, out):
     """out[a, b, k] = (data_k dx_k,a) dx_k,b, one component at a time (contiguous writes)."""
-    n, d = dx.shape
+    n, d = len(data), dx.shape[1]
     for a in range(d):
         for b in range(d):
             o = out[a, b]
@@ -332,7 +332,7 @@ def warm_up() -> None:
     for moments, outer, rowcombine in zip(_csr_moments, _outer, _csr_rowcombine):
         for dxk in (dx, dx.T):          # both layouts of the blocks' dx: (n, d) and (d, n).T
             moments(indptr, data, dxk, 2, False)
-            outer(data, dxk, tensor)
+            outer(dx[0], dxk, tensor)         # two pairs: dx's rows
         rowcombine(indptr, weights, data, data, data, 3, out[0])
 
 
