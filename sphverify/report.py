@@ -389,18 +389,24 @@ def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[t
 def _draw(jobs: list[tuple]) -> None:
     """Draw the figures ``jobs`` (:func:`_figures`): on every core, each figure in a spawned
     process of its own pool, when there are enough of them to pay for the pool (a worker's
-    start, matplotlib's import, is about one figure's time); one after another otherwise. The
-    files are the same either way."""
+    start, matplotlib's import, is about one figure's time); one after another here otherwise,
+    or when no worker can start (e.g. a script that starts processes on import). The files are
+    the same either way; a figure's own error is raised here."""
     workers = min(os.cpu_count() or 1, len(jobs) // FIGURES_PER_WORKER)
-    if workers < 2:
-        for job in jobs:
-            _figure(*job)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    if workers >= 2:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        list(pool.map(_figure, *zip(*jobs), chunksize=4))
+        try:
+            with ProcessPoolExecutor(workers,
+                                     mp_context=multiprocessing.get_context("spawn")) as pool:
+                list(pool.map(_figure, *zip(*jobs), chunksize=4))
+            return
+        except (BrokenProcessPool, RuntimeError):
+            pass
+    for job in jobs:
+        _figure(*job)
 
 
 def _levels(results: pd.DataFrame) -> pd.DataFrame:

@@ -85,6 +85,7 @@ def test_boundary_integrals_on_a_walled_box_are_refused_in_one_line(make_scene_d
                         study={"treatments": ["boundary-integral"]})
     with pytest.raises(SceneError) as info:
         sv.scene_from_dict(d)
+    assert "'boundary-integral' needs a boundary quadrature" in str(info.value)
     assert "slabs" in str(info.value) and "\n" not in str(info.value)
 
 

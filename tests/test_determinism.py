@@ -52,3 +52,27 @@ def test_one_and_two_threads_write_the_same_tables(tmp_path):
         a, b = (t.drop(columns=[c for c in TIMINGS if c in t]) for t in (a, b))
         assert len(a) > 20
         pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_figures_drawn_by_the_pool_are_the_figures_drawn_here(tmp_path, monkeypatch):
+    """report._draw gives the same PNG bytes whether a spawned pool draws the figures or this
+    process does (a kernel x two paths' worth of figures, the pool forced by the threshold)."""
+    import sphverify as sv
+    from sphverify import report
+    from tests.cli_scenes import TINY
+
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY.replace('kernels = ["wendland-c2"]',
+                                  'kernels = ["wendland-c2", "cubic", "wendland-c4"]'))
+    study = sv.run([sv.load_scene(scene)], executor="serial", cache=False)
+    folders = {}
+    with monkeypatch.context() as m:          # 6 figures on 2 workers
+        m.setattr(report, "FIGURES_PER_WORKER", 1)
+        m.setattr(os, "cpu_count", lambda: 2)
+        folders["pool"] = report.write_report(study, tmp_path / "pool") / "figures"
+    monkeypatch.setattr(report, "FIGURES_PER_WORKER", 10**6)   # all of them here
+    folders["here"] = report.write_report(study, tmp_path / "here") / "figures"
+    pool, here = (sorted(p.name for p in folders[k].iterdir()) for k in ("pool", "here"))
+    assert pool == here and len(pool) >= 6
+    assert all((folders["pool"] / f).read_bytes() == (folders["here"] / f).read_bytes()
+               for f in pool)

@@ -126,20 +126,22 @@ def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool,
         return f"builds sources outside the walls: it needs a domain whose walls are known " \
                f"({walled}), not a {kind}"
     if t.ghosts and not box and dim == 3:
-        return "mirror images and dummy layers are built for boxes, and for 2-D curved and " \
-               "polygonal walls"
+        return "needs mirror images or a dummy layer, which are built for boxes, and for 2-D " \
+               "curved and polygonal walls only"
     if ("wall" in t.sources or t.renormalise == "analytic") and dim == 3 and not (
             box and slab(periodic)):
-        return "the boundary quadrature and the exact gamma are built in 1-D, 2-D and on 3-D " \
-               "slabs (a box walled on one axis, periodic on the other two)"
+        return "needs a boundary quadrature or the exact gamma, which are built in 1-D, 2-D " \
+               "and on 3-D slabs (a box walled on one axis, periodic on the other two) only"
     if "wall" in t.sources and not known:
-        return "the boundary quadrature needs walls that are flat faces, polygon edges or circles"
+        return "needs a boundary quadrature, which needs walls that are flat faces, polygon " \
+               "edges or circles"
     if t.renormalise:
         moot = [f"{f.operator}/{f.variant}" for f in forms if not f.renormalisable]
         if moot:
             return f"divides the kernel by gamma, which {', '.join(moot)} does not use"
     if t.renormalise == "analytic" and not known:
-        return "the exact gamma needs walls that are flat faces, polygon edges or circles"
+        return "needs the exact gamma, which needs walls that are flat faces, polygon edges " \
+               "or circles"
     return None
 
 
