@@ -136,13 +136,13 @@ def _extension(treatment: boundary.Treatment, s: Setup, field, conditions: bound
     return {"ext_dev": dev, "ext_dev_t": dev_t, "ext_scale": scale}
 
 
-def _values(form, treatment, s: Setup, field, conditions: boundary.Conditions,
-            shared: tuple[dict, dict], maps: dict):
-    """One form's values under one treatment on ``s``: (values, operator -- its pair-dependent
-    values not folded in (``settle``) -- assembly seconds, evaluation seconds). ``shared`` =
-    (blocks, operators) is kept across the treatments that close the support alike (assembled
-    once, timed once, the time charged to each); ``maps`` (the extension maps) belongs to the
-    treatment."""
+def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
+              shared: tuple[dict, dict], maps: dict):
+    """One form's operator under one treatment on ``s``: (operator -- its pair-dependent values
+    not folded in (``settle``) --, the treatment's value maps for the form's quantity, assembly
+    seconds). ``shared`` = (blocks, operators) is kept across the treatments that close the
+    support alike (assembled once, timed once, the time charged to each); ``maps`` (the
+    extension maps) belongs to the treatment."""
     t0 = time.perf_counter()
     blocks, ops = shared
     closing = treatment.closing + ((conditions.scalar, tuple(sorted(conditions.walls.items())))
@@ -158,11 +158,9 @@ def _values(form, treatment, s: Setup, field, conditions: boundary.Conditions,
         ops[(key, form)] = (assemble(form, s, blocks[closing], maps.get(form.acts_on), field),
                             time.perf_counter() - t0)
     op, t_assemble = ops[(key, form)]
-    t1 = time.perf_counter()
     if form.acts_on not in maps:
         maps[form.acts_on] = boundary.value_maps(treatment, s, field, conditions)
-    got = evaluate(op, maps[form.acts_on], field.value(s.y), field.value(s.x))
-    return got, op, t_assemble, time.perf_counter() - t1
+    return op, maps[form.acts_on], t_assemble
 
 
 def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.Conditions,
@@ -172,16 +170,20 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
     setup, and for the continuous level also the 3-point quadrature whose difference from the
     5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each."""
     s = setups[0]
-    got, op, t_assemble, t_eval = _values(form, treatment, s, field, conditions, shared[0],
-                                          maps[0])
+    op, vmaps, t_assemble = _operator(form, treatment, s, field, conditions, shared[0], maps[0])
+    u_src, u_own = field.value(s.y), field.value(s.x)
+    vmaps = as_maps(vmaps)
+    settled = settle(op, vmaps)
+    values = []                 # the values are those of the timed calls (closure.evaluate's)
+    t_eval = median_seconds(lambda: values.append(
+        settled.apply([m.apply(u_src) for m in vmaps], u_own)))
+    got = values[0]
     quad_err = None
     if len(setups) > 1:
-        got2 = _values(form, treatment, setups[1], field, conditions, shared[1], maps[1])[0]
+        c = setups[1]
+        op2, maps2, _ = _operator(form, treatment, c, field, conditions, shared[1], maps[1])
+        got2 = evaluate(op2, maps2, field.value(c.y), field.value(c.x))
         quad_err = np.linalg.norm(got - got2, axis=1)
-    u_src, u_own = field.value(s.y), field.value(s.x)
-    vmaps = as_maps(maps[0][form.acts_on])
-    settled = settle(op, vmaps)
-    t_eval = median_seconds(lambda: settled.apply([m.apply(u_src) for m in vmaps], u_own))
     exact = form.exact(field, s.x).reshape(len(s.x), -1)
     err = np.linalg.norm(got - exact, axis=1)
     name = f"{form.operator}-{form.variant}"
