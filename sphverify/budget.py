@@ -12,13 +12,17 @@ one form's tables at a time) times the number of distinct ways the treatments cl
 (``Treatment.closing``: plain sums, Shepard rows, mirror images, a dummy layer, wall nodes, each
 renormalised or not: each has its own assembled operators), plus two per renormalised closing
 (its rows' scaled copies of w and f). TRANSIENT is the peak of building one block (distances,
-kernel values, slopes), and MARGIN = 1.3 covers the temporaries of building and measuring a
+kernel values, slopes), and MARGIN = 1.25 covers the temporaries of building and measuring a
 form (round-off level, reference error). Measured on the current code (the peak resident
 memory of one task minus the memory before it) for the finest tasks of eight 1-D and 2-D library
-scenes and the task of ``tests/test_hostile.py``, the peaks were 0.58-1.07 times the formula
-without MARGIN (1.07: catalogue-1d, 14 treatments closing the support in 8 ways, 5
-renormalised). Counting the closings by (ghosts, Shepard) alone, as before, had estimated 105 MB
-for that task's 188 MB. The pairs are bounded per target by the support ball and by all the sources
+scenes, two tasks of catalogue-box3d and the task of ``tests/test_hostile.py``, the peaks were
+0.31-1.13 times the formula without MARGIN (1.13: catalogue-mps; 1.09: catalogue-1d, 14
+treatments closing the support in 8 ways, 5 renormalised; the low end is catalogue-lshape,
+whose dummy layer is bounded by the polygon's widened bounding box). The lattice defect's and
+the corrected forms' moments, once per-pair temporaries that this margin and BASE covered, are
+compiled passes now; BASE lost the Shepard copies when they became their own term. Counting
+the closings by (ghosts, Shepard) alone, as before, had estimated 105 MB for catalogue-1d's
+188 MB. The pairs are bounded per target by the support ball and by all the sources
 there are -- the domain, widened on every axis that has images (periodic copies, or mirror ghosts
 when a treatment uses them) by min(support, length) on each side -- so a support wider than the
 domain is not counted as empty space; a ball cut by a wall without images counts whole, so the
@@ -55,9 +59,10 @@ __all__ = ["Estimate", "estimates", "bytes_per_pair", "fit_workers", "parse_size
            "default_max_memory"]
 
 TRANSIENT = {1: 85.0, 2: 95.0, 3: 105.0}    # bytes per pair while a block is built
-BASE = {1: 40.0, 2: 90.0, 3: 110.0}          # pair indices, x_ij, V W, V W'/r, Shepard copies,
-                                             # and the temporaries of building one form
-MARGIN = 1.3                                 # building and measuring a form's temporaries
+BASE = {1: 24.0, 2: 74.0, 3: 94.0}           # pair indices, x_ij, V W, V W'/r and the
+                                             # temporaries of building one form (a renormalised
+                                             # closing's copies of w, f are counted apart)
+MARGIN = 1.25                                # building and measuring a form's temporaries
 DEFAULT_MAX_MEMORY = 8 * 2**30                # all the workers of a run together
 _BALL = {1: 2.0, 2: math.pi, 3: 4.0 * math.pi / 3.0}
 _UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}

@@ -679,9 +679,7 @@ print(status("VmHWM") - base, budget.estimates(scene)[i].bytes)
 @linux_only
 def test_the_memory_estimate_bounds_a_measured_task(tmp_path):
     """One task of ~8e5 pairs (2-D, three closings, gradients and a Laplacian): its measured
-    peak is below the estimate, and above half of it (the model is an upper bound: on the nine
-    tasks measured for sphverify/budget.py the peaks were 0.58-1.07 of the formula without its
-    margin; here 0.77)."""
+    peak is below the estimate, and not by more than a third."""
     scene = tmp_path / "m.toml"
     scene.write_text(sub("h = [0.3, 0.2]\nh_over_eps = 2.0", "h = [0.1, 0.05]\nh_over_eps = 5.0",
                          GOOD2).replace('["interpolation", "divergence/difference"]',
@@ -690,7 +688,7 @@ def test_the_memory_estimate_bounds_a_measured_task(tmp_path):
     proc = subprocess.run([sys.executable, "-c", MEASURE, str(scene)], capture_output=True,
                           text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
     peak, estimate = map(float, proc.stdout.split())
-    assert 0.5 * estimate < peak <= estimate, (peak, estimate)
+    assert 0.67 * estimate < peak <= estimate, (peak, estimate)
 
 
 @linux_only
