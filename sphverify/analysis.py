@@ -17,6 +17,8 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq
 
+from .kernels import KERNELS
+
 GROUP_KEYS = ("scene", "kernel", "operator", "variant", "treatment", "level", "path")
 REGIONS = ("band", "interior", "all")
 NORMS = ("linf", "l2")
@@ -25,6 +27,10 @@ COLUMNS = (*GROUP_KEYS, "region", "norm", "order", "order_stderr", "verdict", "p
            "finest_err", "finest_rel", "finest_ref", "n_levels")
 VERDICTS = ("exact", "consistent", "saturated", "inconsistent", "divergent", "flat",
             "not-asymptotic", "reference-limited", "no-data")
+
+
+NO_COMPANION = "no companion measurement"
+DEFECT_ALONE = "the lattice defect on the field's Taylor polynomials"   # and no companion
 
 
 @dataclass(frozen=True)
@@ -53,13 +59,16 @@ class Companion:
 
     ``kind`` is ``"ratio"`` (the same h at twice h/eps: the particle sum refined at fixed
     smoothing) or ``"continuous"`` (the continuous formulation at the same h: no particle sum).
-    ``err`` is its error and ``err_main`` the case's own error at that ``h``.
+    ``err`` is its error and ``err_main`` the case's own error at that ``h``; ``defect`` and
+    ``defect_main`` are their lattice defects (``sphverify.defect``; nan outside the interior).
     """
 
     kind: str
     h: float
     err: float
     err_main: float
+    defect: float = math.nan
+    defect_main: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -220,7 +229,7 @@ def floor_share(floor: float, finest: float) -> float:
 
 
 def _floor_verdict(floor: float, companion: Companion | None, defect: float, level: str,
-                   fixed_h: bool, rules: VerdictRules) -> tuple[str, str]:
+                   fixed_h: bool, rules: VerdictRules, smooth_cut: bool) -> tuple[str, str]:
     """(verdict, evidence) of a case whose error stops at ``floor``: told apart by evidence.
 
     On the continuous level there is no particle sum left (its quadrature error is in the
@@ -229,19 +238,29 @@ def _floor_verdict(floor: float, companion: Companion | None, defect: float, lev
     the particle sum is refined at fixed h (at least halves when h/eps doubles), and is absent
     from the continuous level. A floor that does not fall (its part of the companion's error is
     at least ``stays`` of it; it may rise, since the finer particles sample the same O(1) error
-    profile closer to the wall) is carried by the continuous operator: inconsistent. Without a
-    companion, in the interior, the operator's lattice defect on the field's own Taylor
-    polynomials (``sphverify.defect``: the floor a lattice sum predicts) decides: it accounts for
-    the floor (at least ``stays`` of it: saturated) or for almost none of it (at most
-    1 - ``stays``: inconsistent). Anything between, or no evidence: flat.
+    profile closer to the wall) is carried by the continuous operator: inconsistent.
+
+    In the interior the floor at a fixed ratio is the limit of the lattice defect D of the
+    operator's own degree (``sphverify.defect``), which holds the particle sum's moment error
+    and the continuous operator's. Where D accounts for the floor (within 1 - ``stays``), the
+    companion's part is read off the two defects, D_c / D: the smoothing error at the
+    companion's h, which may be larger than the floor and of either sign, does not enter.
+    Without a companion D decides alone -- at least ``stays`` of the floor: saturated, at most
+    1 - ``stays``: inconsistent -- but only for a kernel that vanishes at its support edge
+    (``smooth_cut``): the continuous operator is exact on the field's Taylor polynomials there,
+    so D is the particle sum's. A kernel cut with a jump leaves a continuous moment error in D.
+    Anything between, or no evidence: flat.
     """
     if level == "continuous" and not fixed_h:
         return "inconsistent", "the continuous level itself"
     if companion is None:
         if not np.isfinite(defect):
-            return "flat", "no companion measurement"
+            return "flat", NO_COMPANION
+        if not smooth_cut:
+            return "flat", (f"{NO_COMPANION}; the kernel jumps at its cut, so the lattice "
+                            f"defect holds the continuous operator's moment error too")
         share = defect / floor
-        text = f"the lattice defect on the field's Taylor polynomials is {share:.3g} x the floor"
+        text = f"{DEFECT_ALONE} is {share:.3g} x the floor"
         if share >= rules.stays:
             return "saturated", text
         if share <= 1.0 - rules.stays:
@@ -254,6 +273,13 @@ def _floor_verdict(floor: float, companion: Companion | None, defect: float, lev
         if fixed_h:   # eps -> 0 at fixed h: the discrete error must tend to the continuous one
             ok = abs(ratio - 1.0) <= 1.0 - rules.stays
             return ("saturated" if ok else "flat"), text
+    elif (np.isfinite(companion.defect)
+          and abs(companion.defect_main / floor - 1.0) <= 1.0 - rules.stays):
+        # the floor is the lattice defect's (its limit at a fixed ratio): whether that falls
+        # is read off the defects themselves, free of the smoothing error at h
+        ratio = companion.defect / companion.defect_main
+        text = (f"twice h/eps at {where}: the lattice defect, "
+                f"{companion.defect_main / floor:.3g} x the floor, x {ratio:.3g}")
     else:
         own = companion.err - (companion.err_main - floor)    # the floor part of the companion
         ratio = own / floor
@@ -267,7 +293,8 @@ def _floor_verdict(floor: float, companion: Companion | None, defect: float, lev
 
 def classify(h, err, roundoff=None, ref_err=None, rules: VerdictRules | None = None, *,
              level: str = "discrete", fixed_h: bool = False,
-             companion: Companion | None = None, defect: float = math.nan) -> OrderFit:
+             companion: Companion | None = None, defect: float = math.nan,
+             smooth_cut: bool = True) -> OrderFit:
     """Fit the order of one case and give its verdict (rules in ``docs/verdicts.md``).
 
     Parameters
@@ -289,6 +316,9 @@ def classify(h, err, roundoff=None, ref_err=None, rules: VerdictRules | None = N
         The finest level's lattice defect (``sphverify.defect``): the discretisation floor a
         lattice sum predicts for this region, nan where unknown. A converging sequence whose
         finest error is not at least 1/``partial_share`` times it is not yet asymptotic.
+    smooth_cut : bool
+        The kernel vanishes at its support edge, so that the defect alone may tell a floor
+        apart when there is no companion (see :func:`_floor_verdict`).
 
     Returns
     -------
@@ -322,7 +352,8 @@ def classify(h, err, roundoff=None, ref_err=None, rules: VerdictRules | None = N
         return OrderFit(verdict, p, se, pairwise, math.nan, n, evidence)
 
     def at_floor(floor: float, how: str) -> OrderFit:
-        verdict, evidence = _floor_verdict(floor, companion, defect, level, fixed_h, rules)
+        verdict, evidence = _floor_verdict(floor, companion, defect, level, fixed_h, rules,
+                                           smooth_cut)
         return OrderFit(verdict, math.nan, math.nan, pairwise, floor, n, f"{how}; {evidence}")
 
     if not np.isfinite(p) or n < 3:     # two levels give one pairwise order: no trend to judge
@@ -393,6 +424,7 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
             twin = by_key.get(tuple(other))
             twin = None if twin is None else twin[twin["status"] == "ok"]
         ext_m, ext_m_t, ext = _extension_prediction(key, ok)
+        smooth_cut = _smooth_cut(key[GROUP_KEYS.index("kernel")])
         for region in REGIONS:
             cols = [f"err_{norm}_{region}" for norm in NORMS]
             if len(ok) and ok[cols].isna().all(axis=None):
@@ -406,7 +438,7 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
                 fit = classify(ok["abscissa"], err, ok.get(f"roundoff_{norm}_{region}"),
                                ok.get(f"ref_err_{region}", ok.get("ref_err")), rules,
                                level=lv, fixed_h=path == "fixed-h", companion=companion,
-                               defect=defect)
+                               defect=defect, smooth_cut=smooth_cut)
                 last = np.flatnonzero(np.isfinite(err))
                 i = last[-1] if last.size else None
                 rel = ok[f"rel_{norm}_{region}"].to_numpy(float)
@@ -419,6 +451,13 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
                              np.nan if i is None or ref is None else float(ref.iloc[i]),
                              fit.n_levels))
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def _smooth_cut(kernel: str) -> bool:
+    """The kernel vanishes at its support edge (smoothness >= 0); False for a kernel this
+    process does not know."""
+    known = KERNELS.get(kernel)
+    return known is not None and known.smoothness >= 0
 
 
 def _extension_prediction(key: tuple, ok: pd.DataFrame) -> tuple[float, float, dict]:
@@ -453,8 +492,14 @@ def _companion(ok: pd.DataFrame, col: str, extra: pd.DataFrame | None,
             if np.isfinite(value):
                 return Companion("continuous", float(h), value, float(own[h]))
     if extra is not None and len(extra):
+        dcol = col.replace("err_", "defect_", 1)
+        nan = np.full(len(extra), np.nan)
+        defect = extra[dcol].to_numpy(float) if dcol in extra else nan
+        own_defect = dict(zip(ok["h"], ok[dcol])) if dcol in ok else {}
         order = np.argsort(extra["h"].to_numpy(float), kind="stable")
-        for h, value in zip(extra["h"].to_numpy()[order], extra[col].to_numpy(float)[order]):
+        for h, value, d in zip(extra["h"].to_numpy()[order], extra[col].to_numpy(float)[order],
+                               defect[order]):
             if h in own and np.isfinite(value) and np.isfinite(own[h]):
-                return Companion("ratio", float(h), float(value), float(own[h]))
+                return Companion("ratio", float(h), float(value), float(own[h]), float(d),
+                                 float(own_defect.get(h, math.nan)))
     return None

@@ -10,7 +10,7 @@ import pytest
 
 import sphverify as sv
 from sphverify import operators, study
-from sphverify.analysis import classify
+from sphverify.analysis import DEFECT_ALONE, NO_COMPANION, Companion, classify
 from sphverify.defect import taylor_defect
 from sphverify.fields import AnalyticField
 from sphverify.kernels import get_kernel
@@ -89,6 +89,70 @@ def test_a_floor_the_defect_accounts_for_is_saturated_one_it_does_not_is_inconsi
     assert classify(H, flat).verdict == "flat"
     fit = classify(H, flat, defect=1.9e-3)
     assert "lattice defect" in fit.evidence and math.isnan(fit.order)
+
+
+def test_the_defect_alone_does_not_decide_for_a_kernel_cut_with_a_jump():
+    """A Gaussian cut at 3h: the continuous operator's moment error (docs/theory.md §6.1) is
+    in the defect too, so the defect accounting for the floor says nothing about whether it is
+    the particle sum's: flat, with no companion -- which asks the study for one."""
+    flat = np.full(4, 2e-3)
+    fit = classify(H, flat, defect=1.9e-3, smooth_cut=False)
+    assert fit.verdict == "flat" and NO_COMPANION in fit.evidence
+    assert classify(H, flat, defect=1.9e-3, smooth_cut=True).verdict == "saturated"
+
+
+def _companion(err_c, defect_c, defect_main):
+    return Companion("ratio", float(H[-1]), err_c, 2e-3, defect_c, defect_main)
+
+
+@pytest.mark.parametrize("defect_c, verdict", [(1.2e-4, "saturated"), (0.9e-3, "saturated"),
+                                               (1.3e-3, "flat"), (1.8e-3, "inconsistent")])
+def test_the_ratio_companion_reads_a_floor_off_the_two_defects(defect_c, verdict):
+    """The audit's case (catalogue-2d-vector, interior): at the companion's h the smoothing
+    error is larger than the floor and of the other sign, so the companion's error, 2.6e-3, is
+    above the main one, 2e-3 (the errors alone: floor x 1.3, inconsistent). The defect accounts
+    for the floor (0.95 of it); whether it falls at twice h/eps decides."""
+    flat = np.full(4, 2e-3)
+    fit = classify(H, flat, companion=_companion(2.6e-3, defect_c, 1.9e-3))
+    assert fit.verdict == verdict and "the lattice defect" in fit.evidence
+    assert "twice h/eps" in fit.evidence
+
+
+def test_the_ratio_companion_keeps_the_errors_where_the_defect_is_not_the_floor():
+    """A defect of a third of the floor is not the floor's limit: the errors decide (floor x
+    1.3), and without defects they decide as before."""
+    flat = np.full(4, 2e-3)
+    fit = classify(H, flat, companion=_companion(2.6e-3, 1e-5, 0.6e-3))
+    assert fit.verdict == "inconsistent" and "floor x 1.3" in fit.evidence
+    fit = classify(H, flat, companion=Companion("ratio", float(H[-1]), 0.4e-3, 2e-3))
+    assert fit.verdict == "saturated" and "floor x 0.2" in fit.evidence
+
+
+def test_a_floor_told_apart_by_the_defect_alone_asks_for_a_companion(make_scene_dict):
+    """The first round's defect verdict is provisional: the study measures twice h/eps for it
+    when that is affordable (docs/verdicts.md), so the defect's continuous share shows."""
+    import pandas as pd
+
+    from sphverify.scene import scene_from_dict
+    from sphverify.study.rounds import companion_tasks
+
+    sc = scene_from_dict(make_scene_dict(1))
+    key = {"scene": sc.name, "kernel": sc.kernels[0], "operator": "gradient",
+           "variant": "difference", "treatment": sc.treatments[0], "level": "discrete",
+           "path": "fixed-ratio", "region": "interior", "norm": "linf"}
+    results = pd.DataFrame([{"scene": sc.name, "kernel": sc.kernels[0], "role": "main",
+                             "h": lv.h, "n_particles": 100} for lv in sc.levels])
+    for verdict, evidence, asked in [
+            ("saturated", f"flat: order +0.01; {DEFECT_ALONE} is 0.95 x the floor", True),
+            ("inconsistent", f"flat: order +0.01; {DEFECT_ALONE} is 0.01 x the floor", True),
+            ("flat", f"flat: order +0.01; {NO_COMPANION}", True),
+            ("saturated", "flat: order +0.01; twice h/eps at h = 0.01: floor x 0.2", False),
+            ("consistent", "", False)]:
+        orders = pd.DataFrame([key | {"verdict": verdict, "evidence": evidence}])
+        tasks = companion_tasks([sc], results, orders)
+        assert bool(tasks) == asked, evidence
+        if asked:
+            assert tasks[0]["eps_factor"] == 0.5 and tasks[0]["role"] == "companion"
 
 
 def test_a_converging_sequence_above_its_floor_is_not_yet_asymptotic():

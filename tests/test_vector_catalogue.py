@@ -12,6 +12,7 @@ import tomllib
 from lattice import cartesian_2d
 from scipy import integrate
 
+import sphverify
 from sphverify import gate, library, study
 from sphverify.fields import AnalyticField
 from sphverify.kernels import get_kernel
@@ -137,3 +138,24 @@ def test_reduced_run_meets_the_band_expectations(reduced_orders):
     assert covered.predicted.notna().all()
     takeda = band[band.treatment == "takeda"]
     assert (takeda.verdict == "inconsistent").all() and (takeda.predicted_ext == 1).all()
+
+
+def test_the_espanol_revenga_interior_floor_is_saturated_by_its_lattice_defect():
+    """The audit's rows (catalogue-2d-vector, interior L-inf): the floor is the lattice's
+    0.035 (§4.17), but at the companion's h = 0.05 the smoothing error is larger than the floor
+    and partly cancels it on the main level, so the errors alone read 'floor x 1.3':
+    inconsistent. The lattice defects of the two sets decide instead (docs/verdicts.md): the
+    defect accounts for the floor and falls by more than half at twice h/eps -- saturated, and
+    the row meets its expectation."""
+    d = _scene("catalogue-2d-vector")
+    d["study"] = {"operators": ["laplacian/espanol-revenga"], "treatments": ["truncation"]}
+    o = sphverify.run(scene_from_dict(d)).orders
+    row = o[(o.region == "interior") & (o.norm == "linf")].iloc[0]
+    assert row.verdict == "saturated", row.evidence
+    assert "twice h/eps at h = 0.05: the lattice defect" in row.evidence
+    exps = [e for e in gate.load_expected(library.expected())
+            if "catalogue-2d-vector" in e.match.get("scene", ())
+            and e.match.get("region") == ("interior",)
+            and e.match.get("variant") == ("espanol-revenga",)]
+    assert len(exps) == 1
+    assert gate.check(o[(o.region == "interior") & (o.norm == "linf")], exps) == []

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ..analysis import DEFECT_ALONE, NO_COMPANION
 from ..kernels import get_kernel
 from ..scene import Scene
 
@@ -25,14 +26,16 @@ COMPANION_PAIRS = 1.2e7  # the largest companion measurement the study makes on 
 def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
                     orders: pd.DataFrame) -> list[dict]:
     """The companion measurements that flat cases need (``docs/verdicts.md``): per scene and
-    kernel with a flat discrete case that has no continuous level to compare with, one task at
-    the finest level whose repeat at twice h/eps stays within :data:`COMPANION_PAIRS` pairs
-    (a flat error is at its floor on every level; the floor part of the companion's error is
-    taken as E_c - (E - F) where a level is not at it), for just the treatments and operators of
-    those cases."""
-    need = orders[(orders.verdict == "flat") & (orders.level == "discrete")
-                  & (orders.path != "fixed-h")
-                  & orders.evidence.str.contains("no companion", regex=False)]
+    kernel with a flat discrete case that has no continuous level to compare with, or a floor
+    told apart by its lattice defect alone (whether the defect is the particle sum's or the
+    continuous operator's shows only at twice h/eps), one task at the finest level whose repeat
+    at twice h/eps stays within :data:`COMPANION_PAIRS` pairs, for just the treatments and
+    operators of those cases."""
+    evidence = orders.evidence.fillna("")
+    alone = evidence.str.contains(DEFECT_ALONE, regex=False)
+    need = orders[(((orders.verdict == "flat")
+                    & evidence.str.contains(NO_COMPANION, regex=False)) | alone)
+                  & (orders.level == "discrete") & (orders.path != "fixed-h")]
     by_name = {sc.name: sc for sc in scenes}
     out = []
     for (name, kernel), cases in need.groupby(["scene", "kernel"], sort=True):
