@@ -547,14 +547,25 @@ def _running(pid: int) -> bool:
     return state != "Z"
 
 
+# The run starts as from a terminal, whatever this process's signal state: Ctrl-C and SIGTERM
+# unblocked and handled by default (a blocked or ignored SIGINT is inherited across exec, and the
+# test would then measure the test process, not the run).
+FRESH_SIGNALS = ("import os, signal, sys; "
+                 "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM}); "
+                 "signal.signal(signal.SIGINT, signal.SIG_DFL); "
+                 "os.execv(sys.executable, [sys.executable] + sys.argv[1:])")
+
+
 def _start_slow_run(tmp_path, *extra):
     """A run in its own session, returned once its pool (two workers and the resource
-    tracker) is up and computing."""
+    tracker) is up and computing (with no task cache: the tasks a killed run finished would
+    otherwise let the next one end before it is interrupted)."""
     scene = tmp_path / "slow.toml"
     scene.write_text(SLOW)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sphverify", "run", str(scene), "--out", str(tmp_path / "out"),
-         "--executor", "processes", "--no-figures", *extra],
+        [sys.executable, "-c", FRESH_SIGNALS, "-m", "sphverify", "run", str(scene),
+         "--out", str(tmp_path / "out"), "--executor", "processes", "--no-figures",
+         "--no-cache", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
     deadline = time.monotonic() + 60
@@ -592,6 +603,34 @@ def test_ctrl_c_and_sigterm_exit_with_one_line_and_take_the_workers_along(tmp_pa
     assert proc.returncode == code and err == line, err
     assert _gone(children) == []
     assert _leftovers(tmp_path) == [] and not (tmp_path / "out").exists()
+
+
+@linux_only
+def test_a_ctrl_c_while_the_workers_start_is_not_lost():
+    """The parent blocks Ctrl-C while it starts workers (which inherit the mask and then
+    ignore it). One that arrives meanwhile, with another thread alive as the pool's manager
+    thread is, still ends in KeyboardInterrupt: taken by that thread and raised in the main one,
+    or delivered when the window closes (ignoring it instead dropped it)."""
+    import threading
+
+    from sphverify.study.sweep import _sigint_blocked
+
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+    mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait, daemon=True)
+    other.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_blocked():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+            time.sleep(0.05)
+        assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    finally:
+        stop.set()
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        signal.signal(signal.SIGINT, handler)
 
 
 @linux_only

@@ -61,22 +61,28 @@ def _watch_parent(parent: int, vtu: str | None) -> None:
 
 
 def _worker_start(parent: int, vtu: str | None) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # started with it blocked: _sigint_blocked
     threading.Thread(target=_watch_parent, args=(parent, vtu), daemon=True).start()
     _one_thread()
 
 
 @contextlib.contextmanager
-def _sigint_ignored():
-    """Ctrl-C ignored while the workers are started, so that they inherit it ignored: Ctrl-C
-    reaches every process of the terminal's group, and only the parent is to handle it."""
+def _sigint_blocked():
+    """Ctrl-C blocked in the parent's main thread while it starts workers: they inherit the
+    mask, so Ctrl-C (which reaches every process of the terminal's group) never reaches a
+    worker before ``_worker_start`` ignores it, and only the parent handles it. A Ctrl-C that
+    arrives meanwhile is not lost: another thread takes it, or it stays pending until the mask
+    is restored, and Python raises KeyboardInterrupt in the main thread either way. (Ignoring
+    it here instead, for the workers to inherit that, dropped such a Ctrl-C: the pool's other
+    threads took it and ignored it, and the run went on to the end.)"""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
@@ -290,7 +296,7 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None):
                                    initializer=_worker_start, initargs=(os.getpid(), vtu))
 
         def submit(task: dict):
-            with _sigint_ignored():
+            with _sigint_blocked():
                 return pool.submit(_run_one, task)
 
         try:
