@@ -112,16 +112,21 @@ def bytes_per_pair(dim: int, arrays: int) -> float:
     return MARGIN * max(TRANSIENT[dim], BASE[dim] + 8.0 * arrays)
 
 
-def _pairs(scene, lo, hi, eps: float, radius: float, density: float, images: list[bool]
+def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[bool]
            ) -> tuple[float, float]:
-    """(targets, pairs): the particles at spacing ~eps, and their pairs with sources of
+    """(targets, pairs): the particles at spacing ~eps (``targets = "band"``: those of a layer
+    of the support's depth, ``particles.layer_volume``), and their pairs with sources of
     ``density`` per unit volume inside the domain widened on the axes with ``images``."""
-    dim = scene.dim
+    from .particles import layer_volume
+
+    dim, lo, hi = scene.dim, geo.lo, geo.hi
     lengths = [b - a for a, b in zip(lo, hi)]
     if scene.domain["kind"] in BOX_KINDS:
         n = math.prod(max(1, round(length / eps)) for length in lengths)
     else:
         n = math.prod(lengths) / eps**dim
+    if scene.targets == "band":
+        n = min(n, layer_volume(geo, radius) / eps**dim)
     reach = math.prod(length + (2 * min(radius, length) if img else 0.0)
                       for length, img in zip(lengths, images))
     return n, n * min(_BALL[dim] * radius**dim, reach) * density
@@ -158,7 +163,6 @@ def estimates(scene) -> list[Estimate]:
     """The size of every task of ``scene`` (``study.tasks`` order)."""
     dim = scene.dim
     geo = make_domain(scene.domain)
-    lo, hi = geo.lo, geo.hi
     treatments = [boundary.TREATMENTS[t] for t in scene.treatments]
     closings = {t.closing for t in treatments}
     renormalised = {t.closing for t in treatments if t.renormalise is not None}
@@ -177,7 +181,7 @@ def estimates(scene) -> list[Estimate]:
             for i, lv in enumerate(scene.levels):
                 radius = KERNELS[kernel].support(lv.h)
                 if level == "discrete":
-                    n, pairs = _pairs(scene, lo, hi, lv.eps, radius, lv.eps**-dim, images)
+                    n, pairs = _pairs(scene, geo, lv.eps, radius, lv.eps**-dim, images)
                     pairs += interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim)
                     key = f"discretization (level {i})"
                 else:                     # 5-point and 3-point Gauss nodes, cells ~h/quadrature
@@ -185,7 +189,7 @@ def estimates(scene) -> list[Estimate]:
                     n, pairs = 0.0, 0.0
                     for g in (5, 3):
                         density = (g / cell) ** dim
-                        n, p = _pairs(scene, lo, hi, lv.eps, radius, density, images)
+                        n, p = _pairs(scene, geo, lv.eps, radius, density, images)
                         pairs += p + interpolated * _layer_pairs(geo, radius, density, dim)
                     key = f"study.quadrature (continuous level {i})"
                 if walled:

@@ -19,6 +19,7 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
     [study]           operators ("gradient": every variant, "gradient/difference": one),
                       treatments, levels = ["discrete", "continuous"]?, quadrature?,
                       two_scale?, stability? (["laplacian/morris", "divgrad/difference"]),
+                      targets? ("all", or "band": evaluated at the band particles alone),
                       heat? (a fem.ReferenceProblem heat table: exact in x and t, time, ...)
 """
 
@@ -28,12 +29,13 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import tomllib
 
 from . import boundary, domains, operators, plugins
 from .domains import BOX_KINDS, get_domain
 from .fields import AnalyticField, FieldError
-from .geometry import make_domain
+from .geometry import Box, make_domain
 from .kernels import KERNELS
 from .paths import PathError, is_name, one_line, read_bounded
 from .tables import SceneError, check_keys, fail, floats, get
@@ -76,6 +78,7 @@ class Scene:
     formulations: tuple[str, ...] = ("discrete",)
     quadrature: int = 16
     two_scale: bool = False   # measure the two-scale map of the band (sphverify.twoscale)
+    targets: str = "all"      # "band": the operators are evaluated at the band particles alone
     stability: tuple[str, ...] = ()   # operator spectra: sphverify.stability
     heat: dict | None = None          # a heat problem to step (fem.ReferenceProblem.to_dict())
     mps_re: tuple[float, float] = (2.1, 3.1)   # MPS radii / l0: gradient-divergence, Laplacian
@@ -92,6 +95,15 @@ class Scene:
     def abscissa(self) -> str:
         """What the orders are fitted against: ``h``, or ``eps`` on a fixed-h path."""
         return "eps" if self.path == "fixed-h" else "h"
+
+
+def _strip_volume(geo, depth: float, volume: float) -> float:
+    """The volume within ``depth`` of a box's walls (the sources the band's targets reach);
+    ``volume`` for any other domain (an upper bound)."""
+    if not isinstance(geo, Box):
+        return volume
+    walled = ~np.asarray(geo.periodic)
+    return volume - float(np.prod(np.maximum(geo.lengths - 2.0 * depth * walled, 0.0)))
 
 
 def _distinct(items: list, path: str) -> None:
@@ -485,7 +497,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     _check_resolved(domain, levels, lattice, lo, hi)
     study = data["study"]
     check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
-                       "stability", "heat"}, "study")
+                       "stability", "heat", "targets"}, "study")
     formulations = get(study, "levels", list, "study", ["discrete"])
     for i, lv in enumerate(formulations):
         if lv not in ("discrete", "continuous"):
@@ -499,9 +511,14 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     if "continuous" in formulations and domain["kind"] not in CONTINUOUS_KINDS:
         fail("study.levels", "the continuous formulation is evaluated by Gauss quadrature on "
                               f"{', '.join(CONTINUOUS_KINDS)} only (this is a {domain['kind']})")
+    targets = get(study, "targets", str, "study", "all")
+    if targets not in ("all", "band"):
+        fail("study.targets", f"unknown targets {one_line(repr(targets), 40)} (valid: all, band)")
     if "continuous" in formulations:   # 5 Gauss points per cell and axis, h/quad cells
         for lv in levels:
-            n_nodes = volume * (5 * quad / lv.h) ** dim
+            reach = 2.0 * max(KERNELS[k].support(lv.h) for k in kernels)
+            nodes = volume if targets == "all" else _strip_volume(geo, reach, volume)
+            n_nodes = nodes * (5 * quad / lv.h) ** dim
             if n_nodes > MAX_PARTICLES * 4:
                 fail("study.quadrature", f"the continuous level at h = {lv.h:g} needs "
                                           f"~{n_nodes:.2g} quadrature nodes (limit "
@@ -539,11 +556,15 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     stability = _stability(get(study, "stability", list, "study", []))
     heat = _heat(get(study, "heat", dict, "study", None), stability, domain, dim,
                  fld["boundary"])
+    if targets == "band" and (stability or heat):
+        fail("study.targets", "the spectra and the heat runs need the operators at every "
+                               "particle: targets = \"band\" leaves the interior out")
     return Scene(name=name, dim=dim, domain=domain, field=fld, kernels=tuple(kernels),
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(formulations),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
                  two_scale=two_scale, stability=stability, heat=heat, mps_re=mps_re,
+                 targets=targets,
                  description=get(data, "description", str, "", ""),
                  source=_portable(data, domain))
 

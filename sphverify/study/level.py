@@ -16,7 +16,7 @@ from .. import boundary, operators
 from ..fields import AnalyticField
 from ..geometry import make_domain
 from ..kernels import get_kernel
-from ..particles import fill, quadrature
+from ..particles import ParticleSet, fill, quadrature
 from ..scene import Scene, scene_from_dict
 
 Setup = boundary.Context     # what a level shares between treatments and operators
@@ -45,7 +45,8 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     With ``gauss`` (points per cell and axis) the sources are Gauss nodes instead of the
     particles: the continuous formulation, evaluated at the same particles (``quadrature_cells``,
     with ``quad`` cells per h, default the scene's). ``band_only``: the operators are evaluated
-    at the band particles alone (the sources are all of them).
+    at the band particles alone (the sources are all the particles; of the Gauss nodes, those
+    within two supports of a wall, the ones the band's supports reach).
     """
     t0 = time.perf_counter()
     domain = make_domain(scene.domain)
@@ -57,6 +58,9 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     band = domain.wall_distance(parts.x) < radius
     x, volume = (parts.x[band], parts.volume[band]) if band_only else (parts.x, parts.volume)
     band = band[band] if band_only else band
+    if band_only and gauss is not None:     # the nodes the band's supports reach, in order
+        near = domain.wall_distance(src.x) < 2.0 * radius
+        src = ParticleSet(src.x[near], src.volume[near], src.spacing)
     needs = {k for t in scene.treatments for k in boundary.get_treatment(t).sources}
     fluid = operators.block(x, src.x, src.volume, kernel, h)
     s = Setup(domain, kernel, h, parts.eps, x, volume, src.x, src.volume, radius, fluid, band,

@@ -28,7 +28,8 @@ def run_task(task: dict) -> list[dict]:
     Optional keys: ``eps_factor`` (the particle spacing of the level times this: a companion
     measurement at the same h), ``treatments`` and ``operators`` (subsets of the scene's, as
     ``"operator/variant"``), ``quadrature`` (cells per h of the continuous level),
-    ``band_only`` (evaluate at the band particles alone), ``role`` (``"main"``,
+    ``band_only`` (evaluate at the band particles alone, as the scene's ``targets = "band"``
+    does: the interior and "all" norms are then nan), ``role`` (``"main"``,
     ``"companion"`` or ``"map"``, copied to every row), ``plugins`` (module names to import
     first: :mod:`sphverify.plugins`).
     """
@@ -37,13 +38,14 @@ def run_task(task: dict) -> list[dict]:
     level = scene.levels[task["resolution"]]
     continuous = task["level"] == "continuous"
     eps = level.eps * task.get("eps_factor", 1.0)
-    where = {"quad": task.get("quadrature"), "band_only": task.get("band_only", False)}
+    band_only = task.get("band_only", False) or scene.targets == "band"
+    where = {"quad": task.get("quadrature"), "band_only": band_only}
     s = prepare(scene, task["kernel"], level.h, eps, 5 if continuous else None, **where)
     coarse = prepare(scene, task["kernel"], level.h, eps, 3, **where) if continuous else None
     flds = task_fields(task["scene"])
     conditions = boundary.Conditions.of(scene.field)
     n = len(s.x)
-    regions = {"band": s.band, "interior": ~s.band, "all": np.ones(n, bool)}
+    regions = {"band": s.band, "interior": ~s.band, "all": np.full(n, not band_only)}
     setups = [s] if coarse is None else [s, coarse]
     wanted = task.get("operators")
     ops = [(o, v) for o, v in scene.operators if wanted is None or f"{o}/{v}" in wanted]
