@@ -51,7 +51,7 @@ from dataclasses import dataclass
 from . import boundary, operators
 from .domains import BOX_KINDS
 from .fields import AnalyticField
-from .geometry import make_domain
+from .geometry import Box, make_domain
 from .kernels import KERNELS
 from .scene import SceneError
 
@@ -151,12 +151,26 @@ def _wall_pairs(geo, n: float, lv, kernel, radius: float, dim: int) -> float:
     within the support of a wall (at most the particles of a layer of the support's depth, on
     each wall: ``particles.layer_volume``), no target nearer a wall than a quarter spacing.
     In 3-D these are ~1e3 nodes a target: measured on catalogue-box3d at h = 0.072 (2500
-    targets), 1.2e6 pairs in each block beside 2.2e6 particle pairs."""
+    targets), 1.2e6 pairs in each block beside 2.2e6 particle pairs. In a box walled on more
+    than one axis the targets within a support of an edge (4 per pair of walled axes, along the
+    third: its length times the support's square) get the clipped rule on both faces."""
     from .boundary import walls
     from .particles import layer_volume
 
     near = min(n, layer_volume(geo, radius) / lv.eps**dim) if dim > 1 else 2.0
-    return 2.0 * near * walls.nodes_per_target(dim, kernel, lv.h, 0.25 * lv.eps)
+    nearest = 0.25 * lv.eps
+    pairs = 2.0 * near * walls.nodes_per_target(dim, kernel, lv.h, nearest)
+    if dim == 3 and isinstance(geo, Box):
+        # the targets within the support of an edge see two faces cut by it (``clipped``)
+        walled = [k for k in range(3) if not geo.periodic[k]]
+        length = sum(4.0 * geo.lengths[k] for i in walled for j in walled if i < j
+                     for k in range(3) if k not in (i, j))
+        seen = max((sum(2 if geo.lengths[k] < 2.0 * radius else 1 for k in walled if k != a)
+                    for a in walled), default=0)     # a face's edges one support can reach
+        extra = (walls.nodes_per_target(dim, kernel, lv.h, nearest, seen)
+                 - walls.nodes_per_target(dim, kernel, lv.h, nearest))
+        pairs += 2.0 * 2.0 * min(n, length * radius**2 / lv.eps**3) * extra
+    return pairs
 
 
 def estimates(scene) -> list[Estimate]:

@@ -79,14 +79,71 @@ def test_wall_quadrature_on_a_plane_integrates_a_smooth_trace():
         assert got[i] == pytest.approx(want, rel=1e-9)
 
 
-def test_boundary_integrals_on_a_walled_box_are_refused_in_one_line(make_scene_dict):
-    """A 3-D box walled on more than one axis has faces cut by edges: not built."""
+def test_boundary_integrals_on_a_3d_ball_are_refused_in_one_line(make_scene_dict):
+    """A sphere's wall quadrature and exact gamma are not built: one line."""
     d = make_scene_dict(3, discretization={"h": [0.25, 0.2], "h_over_eps": 2.0},
                         study={"treatments": ["boundary-integral"]})
+    d["domain"] = {"kind": "ball", "center": [0.0, 0.0, 0.0], "radius": 1.0}
     with pytest.raises(SceneError) as info:
         sv.scene_from_dict(d)
     assert "'boundary-integral' needs a boundary quadrature" in str(info.value)
-    assert "slabs" in str(info.value) and "\n" not in str(info.value)
+    assert "3-D boxes only" in str(info.value) and "\n" not in str(info.value)
+
+
+# --- a box walled on every axis: faces cut by edges, gamma at edges and corners ---------------
+CUBOID = Box((0.0, 0.0, 0.0), (1.0, 0.8, 1.2), (False, False, False))
+EDGE_AND_CORNER = np.array([[0.03, 0.05, 0.5], [0.15, 0.01, 0.12], [0.97, 0.76, 1.15]])
+
+
+def test_exact_gamma_at_the_edges_and_corners_of_a_box():
+    """Inclusion-exclusion over the walls (boundary/walls.py) against scipy's tplquad of W_h
+    over the box (to 1e-9) at a corner, where three walls cut the ball and every term enters."""
+    h, k = 0.1, get_kernel("wendland-c2")
+    reach = k.support(h)
+    got = exact_gamma(CUBOID, EDGE_AND_CORNER, k, h)
+    lo, hi = np.asarray(CUBOID.lo), np.asarray(CUBOID.hi)
+    for p, g in zip(EDGE_AND_CORNER[[2]], got[[2]]):
+        a, b = np.maximum(p - reach, lo), np.minimum(p + reach, hi)
+
+        def f(z, y, x, p=p):
+            return k.value(np.sqrt((x - p[0])**2 + (y - p[1])**2 + (z - p[2])**2), h, 3)
+        want = integrate.tplquad(f, a[0], b[0], a[1], b[1], a[2], b[2], epsabs=1e-10,
+                                 epsrel=1e-10)[0]
+        assert g == pytest.approx(want, abs=1e-9)
+    assert 0.125 < got[2] < 0.5                      # more than the corner's octant
+
+
+def test_wall_quadrature_on_faces_cut_by_edges():
+    """oint f W_h dS over every face within reach, the disc clipped by the faces' edges, for f
+    varying over the walls: against scipy's dblquad on each face's part of the support's square
+    (to 1e-7 relative; 1e-11 for a target whose disc stays inside one face)."""
+    h, k = 0.1, get_kernel("wendland-c2")
+    reach = k.support(h)
+    x = np.vstack([EDGE_AND_CORNER, [[0.5, 0.4, 0.05]]])
+    nodes = wall_nodes(CUBOID, x, k, h)
+    rows = np.repeat(np.arange(len(x)), np.diff(nodes.pairs.indptr))
+
+    def trace(y):
+        return np.exp(0.9 * y[..., 0] + 0.3 * y[..., 1] - 0.4 * y[..., 2])
+    w = k.value(np.linalg.norm(nodes.y - x[rows], axis=1), h, 3)
+    got = np.bincount(rows, trace(nodes.y) * w * nodes.area, minlength=len(x))
+    for i, p in enumerate(x):
+        want = 0.0
+        for face in CUBOID.walls:
+            if face.distance(p[None])[0] >= reach:
+                continue
+            a, b = (q for q in range(3) if q != face.axis)
+
+            def f(yb, ya, face=face, a=a, b=b, p=p):
+                y = np.zeros(3)
+                y[face.axis], y[a], y[b] = face.position, ya, yb
+                return trace(y) * k.value(np.array([np.linalg.norm(y - p)]), h, 3)[0]
+            want += integrate.dblquad(f, max(CUBOID.lo[a], p[a] - reach),
+                                      min(CUBOID.hi[a], p[a] + reach),
+                                      max(CUBOID.lo[b], p[b] - reach),
+                                      min(CUBOID.hi[b], p[b] + reach), epsabs=1e-13,
+                                      epsrel=1e-12)[0]
+        assert got[i] == pytest.approx(want, rel=1e-11 if i == 3 else 1e-7)
 
 
 # --- exact identities on 3-D particle sets ----------------------------------------------------
@@ -119,17 +176,33 @@ def test_corrected_gradient_is_exact_on_a_linear_field(slab_level, evaluate, tre
                                atol=1e-10)
 
 
-def test_corrected_gradient_with_truncation_at_the_edges_and_corners_of_a_box(make_scene_dict,
-                                                                             evaluate):
-    """The unit cube walled on every face (edges, corners): truncated Bonet-Lok is exact on a
-    linear field of all three coordinates."""
+@pytest.mark.parametrize("treatment", ["truncation", "boundary-integral",
+                                       "boundary-integral-analytic", "usaw"])
+def test_corrected_gradient_at_the_edges_and_corners_of_a_box(make_scene_dict, evaluate,
+                                                              treatment):
+    """The unit cube walled on every face (edges, corners): truncated Bonet-Lok, and with the
+    boundary integrals' wall term (over faces cut by edges) in its moment, is exact on a linear
+    field of all three coordinates."""
     sc = sv.scene_from_dict(make_scene_dict(
-        3, discretization={"kernels": ["wendland-c4"], "h": [0.25, 0.2], "h_over_eps": 2.0}))
+        3, discretization={"kernels": ["wendland-c4"], "h": [0.25, 0.2], "h_over_eps": 2.0},
+        study={"operators": ["gradient/corrected"], "treatments": [treatment]}))
     s = study.prepare(sc, "wendland-c4", 0.2, 0.1)
-    got = evaluate(s, "truncation", "gradient", "corrected",
+    got = evaluate(s, treatment, "gradient", "corrected",
                    AnalyticField.from_text("1 + 0.5*x - 2*y + 3*z", 3))
     np.testing.assert_allclose(got, np.broadcast_to([0.5, -2.0, 3.0], got.shape), rtol=0,
                                atol=1e-10)
+
+
+def test_boundary_integral_interpolation_of_a_constant_in_a_box(make_scene_dict, evaluate):
+    """Divided by the discrete gamma the interpolation of 1 is 1 to round-off, at the edges and
+    corners as on a face."""
+    sc = sv.scene_from_dict(make_scene_dict(
+        3, discretization={"kernels": ["wendland-c4"], "h": [0.25, 0.2], "h_over_eps": 2.0},
+        study={"operators": ["interpolation"], "treatments": ["boundary-integral"]}))
+    s = study.prepare(sc, "wendland-c4", 0.2, 0.1)
+    got = evaluate(s, "boundary-integral", "interpolation", "plain",
+                   AnalyticField.from_text("1 + 0*x", 3))[:, 0]
+    np.testing.assert_allclose(got, 1.0, rtol=0, atol=1e-13)
 
 
 def test_exact_gamma_interpolation_trap_matches_euler_maclaurin(make_scene_dict, evaluate):

@@ -34,7 +34,6 @@ from . import values as _values
 from .conditions import Conditions
 from .context import Context
 from .mirror import extension
-from .walls import slab
 
 __all__ = ["Treatment", "TREATMENTS", "register_treatment", "get_treatment", "source_blocks",
            "value_maps", "closure", "extension", "refusal", "Context", "Conditions", "SOURCES"]
@@ -128,10 +127,9 @@ def refusal(t: Treatment, kind: str, dim: int, forms, continuous: bool,
     if t.ghosts and not box and dim == 3:
         return "needs mirror images or a dummy layer, which are built for boxes, and for 2-D " \
                "curved and polygonal walls only"
-    if ("wall" in t.sources or t.renormalise == "analytic") and dim == 3 and not (
-            box and slab(periodic)):
+    if ("wall" in t.sources or t.renormalise == "analytic") and dim == 3 and not box:
         return "needs a boundary quadrature or the exact gamma, which are built in 1-D, 2-D " \
-               "and on 3-D slabs (a box walled on one axis, periodic on the other two) only"
+               "and on 3-D boxes only"
     if "wall" in t.sources and not known:
         return "needs a boundary quadrature, which needs walls that are flat faces, polygon " \
                "edges or circles"

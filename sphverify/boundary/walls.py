@@ -11,8 +11,12 @@ value there). In 3-D the walls of a slab (a box walled on one axis, periodic on 
 ``slab``) are infinite planes: the disc within the support around the target's foot is
 integrated in polar coordinates, the radius split at the knots' circles sqrt((k h)^2 - d^2) and
 graded towards the foot (8-point Gauss-Legendre per panel), the angle by the 16-point midpoint
-rule (exponentially accurate for a smooth periodic integrand). Other 3-D walls (faces cut by
-edges): not built (a scene asking for them is refused).
+rule (exponentially accurate for a smooth periodic integrand). On a face cut by edges (a box
+walled on two or three axes) the disc is clipped to the face: the angle is split where the
+support's circle crosses an edge and at the corners' directions, 8-point Gauss-Legendre on each
+angular panel (split too where a knot's circle crosses an edge), and the radius runs to the
+nearer of the circle and the edge along each ray, so every panel holds a smooth piece of the
+integrand.
 
 **Exact gamma.** In 1-D gamma(x) = H(x - lo) - H(x - hi), H(t) = int_-inf^t W. In 2-D
 gamma(x) = int_0^(R h) W_h(r) 2 pi r sigma(x, r) dr, where sigma is the fraction of the circle of
@@ -26,7 +30,14 @@ a cap of area fraction (1 - d/r)/2 (Archimedes' hat-box theorem), and the caps o
 parallel walls are disjoint, so sigma(r) = 1 - sum_walls (1 - min(d/r, 1))/2 and
 gamma(x) = int_0^(R h) W_h(r) 4 pi r^2 sigma(r) dr, split at the knots and at the walls'
 distances; r^2 sigma is a polynomial of r on each panel, so 16 Gauss points integrate it exactly
-for the polynomial kernels.
+for the polynomial kernels. In a box walled on two or three axes sigma is found by
+inclusion-exclusion over the walls beyond which the sphere reaches (two opposite walls never
+share a point of it): sigma = 1 - sum caps + sum c2 - sum c3, with c2(a, b) the fraction beyond
+two orthogonal planes at distances a and b, (1/(4 pi r)) int Phi(z) dz over |z| < Z =
+sqrt(r^2 - a^2 - b^2), Phi(z) = arccos(a/rho) - arcsin(b/rho), rho = sqrt(r^2 - z^2) (the
+sphere's area is r dz dphi, Archimedes again), and c3 the same over c < z < Z; the z-integral is
+mapped by z = Z (1 - cos pi t)/2 (Phi has a square-root end at Z) with 16 points, and the
+r-integral is split also at the edges' and corners' distances.
 """
 
 from __future__ import annotations
@@ -201,18 +212,129 @@ def _plane_nodes(face, x: np.ndarray, reach: float, knots: np.ndarray):
     return idx, pos.reshape(shape + (3,)), area.reshape(shape)
 
 
-def nodes_per_target(dim: int, kernel, h: float, nearest: float) -> int:
+_EDGE_PHI = np.array([np.pi, 0.0, 1.5 * np.pi, 0.5 * np.pi])   # a face's -a, +a, -b, +b edges
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """The angle brought into [-pi, pi)."""
+    return np.mod(angle + np.pi, 2.0 * np.pi) - np.pi
+
+
+def _face_edges(domain, face, foot: np.ndarray) -> np.ndarray:
+    """Distances (n, 4) from feet on a 3-D face to its edges across its in-plane axes a < b
+    (-a, +a, -b, +b; inf along a periodic axis)."""
+    out = []
+    for k in (k for k in range(3) if k != face.axis):
+        walled = not domain.periodic[k]
+        out += [foot[:, k] - domain.lo[k] if walled else np.full(len(foot), np.inf),
+                domain.hi[k] - foot[:, k] if walled else np.full(len(foot), np.inf)]
+    return np.stack(out, axis=1)
+
+
+def _clipped_plane_nodes(face, foot: np.ndarray, d: np.ndarray, edges: np.ndarray,
+                         reach: float, knots: np.ndarray):
+    """Nodes on a face cut by edges around feet ``foot`` (m, 3) of targets at distances ``d``
+    from its plane: (positions (m, N, 3), areas (m, N)), polar around each foot with the angle
+    split where the support's circle, or a knot's, meets an edge and at the corners'
+    directions, the radius up to the nearer of the circle and the edge (module docstring)."""
+    m = len(d)
+    top = np.sqrt(reach**2 - d**2)
+    k = np.sqrt(np.maximum(knots[None, :] ** 2 - d[:, None] ** 2, 0.0))
+    circles = np.concatenate([k, top[:, None]], axis=1)[:, None, :]        # (m, 1, K + 1)
+    half = np.arccos(np.clip(edges[..., None] / np.maximum(circles, 1e-300), -1.0, 1.0))
+    meets = np.where((edges[..., None] < circles)[..., None],
+                     _EDGE_PHI[None, :, None, None] + np.array([-1.0, 1.0]) * half[..., None],
+                     np.nan)
+    corners = []
+    for ia, sa in ((0, -1.0), (1, 1.0)):
+        for ib, sb in ((2, -1.0), (3, 1.0)):
+            ca, cb = sa * edges[:, ia], sb * edges[:, ib]
+            ok = np.isfinite(ca) & np.isfinite(cb) & (np.hypot(ca, cb) < top)
+            corners.append(np.where(ok, np.arctan2(np.where(ok, cb, 0.0),
+                                                   np.where(ok, ca, 1.0)), np.nan))
+    breaks = np.mod(np.concatenate([meets.reshape(m, -1), np.stack(corners, axis=1)], axis=1),
+                    2.0 * np.pi)
+    cuts = np.sort(np.concatenate([np.zeros((m, 1)), np.where(np.isnan(breaks), 2.0 * np.pi,
+                                                              breaks),
+                                   np.full((m, 1), 2.0 * np.pi)], axis=1), axis=1)
+    lo, hi = cuts[:, :-1], cuts[:, 1:]                                     # angular panels
+    # the wall bounding each panel along its rays: the circle, or an edge, which the panel is
+    # then integrated along: theta = phi + atan(t / e), d theta = e dt / (e^2 + t^2), smooth
+    # where e / cos(theta - phi) has a pole just beyond the panel
+    cos = np.cos(0.5 * (lo + hi)[..., None] - _EDGE_PHI)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ray = np.where(cos > 0.0, edges[:, None, :] / cos, np.inf)
+    side = np.argmin(ray, axis=-1)
+    on_edge = np.take_along_axis(ray, side[..., None], -1)[..., 0] < top[:, None]
+    phi = _EDGE_PHI[side]
+    e = np.where(on_edge, np.take_along_axis(edges[:, None, :].repeat(lo.shape[1], 1),
+                                             side[..., None], -1)[..., 0], 1.0)
+    g, gw = _G8
+    u = 0.5 * (g + 1.0)
+    t_lo = np.where(on_edge, e * np.tan(_wrap(lo - phi)), lo)
+    t_hi = np.where(on_edge, e * np.tan(_wrap(hi - phi)), hi)
+    t = t_lo[..., None] + (t_hi - t_lo)[..., None] * u
+    wt = 0.5 * (t_hi - t_lo)[..., None] * gw
+    theta = np.where(on_edge[..., None], phi[..., None] + np.arctan2(t, e[..., None]), t)
+    wt = np.where(on_edge[..., None], wt * e[..., None] / (e[..., None] ** 2 + t**2), wt)
+    theta, wt = theta.reshape(m, -1), wt.reshape(m, -1)
+    cos = np.cos(theta[..., None] - _EDGE_PHI)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ray = np.where(cos > 0.0, edges[:, None, :] / cos, np.inf).min(axis=-1)
+    end = np.minimum(top[:, None], ray)                                    # (m, T)
+    grade = _graded(d, reach) if m else np.zeros((0, 1))
+    T = theta.shape[1]
+    rho, w = _panels(np.zeros(m * T), end.ravel(),
+                     np.repeat(np.concatenate([k, grade], axis=1), T, axis=0), _G8)
+    rho, w = rho.reshape(m, T, -1), w.reshape(m, T, -1)
+    a, b = [k for k in range(3) if k != face.axis]
+    pos = np.repeat(np.repeat(foot[:, None, None, :], T, axis=1), rho.shape[2], axis=2)
+    pos[..., a] += rho * np.cos(theta)[..., None]
+    pos[..., b] += rho * np.sin(theta)[..., None]
+    area = w * rho * wt[..., None]
+    return pos.reshape(m, -1, 3), area.reshape(m, -1)
+
+
+def _face_nodes(domain, face, x: np.ndarray, reach: float, knots: np.ndarray):
+    """Nodes on one wall face of a 3-D box for targets x: (target of each node, positions
+    (N, 3), areas (N,)). Targets whose disc stays inside the face get the plane's polar rule
+    (``_plane_nodes``), the others the clipped one."""
+    d = face.distance(x)
+    near = np.flatnonzero(d < reach)
+    edges = _face_edges(domain, face, face.foot(x[near]))
+    cut = (edges < np.sqrt(reach**2 - d[near] ** 2)[:, None]).any(axis=1)
+    free = near[~cut]
+    idx, pos, w = _plane_nodes(face, x[free], reach, knots)
+    rows, ys, area = [np.repeat(free[idx], pos.shape[1])], [pos.reshape(-1, 3)], [w.ravel()]
+    if cut.any():
+        clip = near[cut]
+        cpos, cw = _clipped_plane_nodes(face, face.foot(x[clip]), d[clip], edges[cut], reach,
+                                        knots)
+        keep = cw > 0
+        rows.append(np.repeat(clip, keep.sum(axis=1)))
+        ys.append(cpos[keep])
+        area.append(cw[keep])
+    return np.concatenate(rows), np.concatenate(ys), np.concatenate(area)
+
+
+def nodes_per_target(dim: int, kernel, h: float, nearest: float, edges: int = 0) -> int:
     """The most nodes ``wall_nodes`` gives one target on one wall piece (an upper bound, for
     the memory estimate), when no target is closer to a wall than ``nearest``: 1 in 1-D; 8 Gauss
     points on each panel between the breaks -- the knots and the graded offsets (``_graded``),
-    on both sides of the foot in 2-D -- times ``_ANGLES`` around the foot in 3-D."""
+    on both sides of the foot in 2-D -- times ``_ANGLES`` around the foot in 3-D, or, on a face
+    whose ``edges`` edges (at most 4) are within the support, 8 on each angular panel: two per
+    edge and circle (the knots' and the support's) and one per corner between them."""
     if dim == 1:
         return 1
     reach = kernel.support(h)
     grades = int(np.clip(np.ceil(np.log2(reach / max(nearest, 1e-12 * reach))), 0, 48)) + 2
     breaks = len(_knots(kernel, h)) + grades
     g = len(_G8[0])
-    return g * (2 * breaks + 1) if dim == 2 else g * (breaks + 1) * _ANGLES
+    if dim == 2:
+        return g * (2 * breaks + 1)
+    corners = {0: 0, 1: 0, 2: 1, 3: 2, 4: 4}[edges]
+    angles = g * (2 * edges * (len(_knots(kernel, h)) + 1) + corners + 1) if edges else _ANGLES
+    return g * (breaks + 1) * angles
 
 
 def wall_nodes(domain, x: np.ndarray, kernel, h: float) -> WallNodes:
@@ -242,18 +364,18 @@ def wall_nodes(domain, x: np.ndarray, kernel, h: float) -> WallNodes:
             area.append(w[keep])
             normals.append(nrm[keep])
             names.append(np.full(int(counts.sum()), piece.name, dtype=object))
-    elif slab(domain.periodic):
+    elif isinstance(domain, Box):
         knots = _knots(kernel, h)
         rows, ys, area, normals, names = [], [], [], [], []
         for face in domain.walls:
-            idx, pos, w = _plane_nodes(face, x, reach, knots)
-            rows.append(np.repeat(idx, pos.shape[1]))
-            ys.append(pos.reshape(-1, 3))
-            area.append(w.ravel())
+            r, pos, w = _face_nodes(domain, face, x, reach, knots)
+            rows.append(r)
+            ys.append(pos)
+            area.append(w)
             normals.append(face.normal(w.size, 3))
             names.append(np.full(w.size, face.name, dtype=object))
     else:
-        raise NotImplementedError("boundary quadrature on 3-D walls is built for slabs only")
+        raise NotImplementedError("boundary quadrature on 3-D walls is built for boxes only")
     rows = np.concatenate(rows).astype(np.int64)
     order = np.argsort(rows, kind="stable")
     y = np.concatenate(ys)[order]
@@ -316,7 +438,7 @@ def _sigma(domain, walls: list, x: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
-    """gamma(x) = int_Omega W_h(x - y) dy at the targets (module docstring); 1-D, 2-D, 3-D slabs."""
+    """gamma(x) = int_Omega W_h(x - y) dy at the targets (module docstring); 1-D, 2-D, 3-D boxes."""
     reach = kernel.support(h)
     gamma = np.ones(len(x))
     near = domain.wall_distance(x) < reach
@@ -331,8 +453,14 @@ def exact_gamma(domain, x: np.ndarray, kernel, h: float) -> np.ndarray:
     if x.shape[1] == 3 and slab(domain.periodic):
         gamma[near] = _gamma_slab(domain, xs, kernel, h, reach)
         return gamma
+    if x.shape[1] == 3 and isinstance(domain, Box):
+        out = np.empty(len(xs))
+        for chunk in np.array_split(np.arange(len(xs)), max(1, len(xs) // 1024)):
+            out[chunk] = _gamma_box(domain, xs[chunk], kernel, h, reach)
+        gamma[near] = out
+        return gamma
     if x.shape[1] != 2:
-        raise NotImplementedError("the exact Shepard factor is built in 1-D, 2-D and 3-D slabs")
+        raise NotImplementedError("the exact Shepard factor is built in 1-D, 2-D and 3-D boxes")
     order = np.lexsort((xs[:, 1] // reach, xs[:, 0] // reach))   # nearby targets together
     out = np.empty(len(xs))
     for chunk in np.array_split(order, max(1, len(xs) // 256)):
@@ -349,6 +477,55 @@ def _gamma_slab(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.nd
                     np.concatenate([knots, dist], axis=1), _G16)
     cut = np.minimum(dist[:, None, :] / np.maximum(r[..., None], 1e-300), 1.0)
     sigma = 1.0 - np.sum(0.5 * (1.0 - cut), axis=-1)
+    return np.sum(kernel.value(r, h, 3) * 4.0 * np.pi * r**2 * sigma * dr, axis=1)
+
+
+def _beyond(r: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+    """The fraction of the sphere of radius r (n, R) beyond two orthogonal planes at distances
+    a, b (n, 1) from its centre, c2, and with c beyond a third orthogonal one too, c3 (module
+    docstring)."""
+    Z = np.sqrt(np.maximum(r**2 - a**2 - b**2, 0.0))
+    z0 = np.zeros_like(Z) if c is None else np.minimum(c, Z)
+    g, gw = _G16
+    t = 0.5 * (g + 1.0)
+    z = z0[..., None] + (Z - z0)[..., None] * 0.5 * (1.0 - np.cos(np.pi * t))
+    dz = (Z - z0)[..., None] * 0.5 * np.pi * np.sin(np.pi * t) * 0.5 * gw
+    rho = np.sqrt(np.maximum(r[..., None] ** 2 - z**2, 1e-300))
+    phi = (np.arccos(np.clip(a[..., None] / rho, -1.0, 1.0))
+           - np.arcsin(np.clip(b[..., None] / rho, -1.0, 1.0)))
+    both = 1.0 if c is not None else 2.0               # c2: |z| < Z, twice the half 0 < z < Z
+    return both * np.sum(np.maximum(phi, 0.0) * dz, axis=-1) / (4.0 * np.pi
+                                                                 * np.maximum(r, 1e-300))
+
+
+def _gamma_box(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.ndarray:
+    """gamma at targets ``xs`` of a 3-D box walled on any axes: sigma by inclusion-exclusion
+    over the walls (module docstring)."""
+    walls = domain.walls
+    dist = np.stack([f.distance(xs) for f in walls], axis=1)               # (n, W)
+    axis = [f.axis for f in walls]
+    n_w = len(walls)
+    pairs = [(i, j) for i in range(n_w) for j in range(i + 1, n_w) if axis[i] != axis[j]]
+    triples = [(i, j, k) for i, j in pairs for k in range(j + 1, n_w)
+               if axis[k] not in (axis[i], axis[j])]
+    breaks = [np.broadcast_to(_knots(kernel, h), (len(xs), len(_knots(kernel, h)))), dist]
+    breaks += [np.hypot(dist[:, i], dist[:, j])[:, None] for i, j in pairs]
+    breaks += [np.sqrt(dist[:, i]**2 + dist[:, j]**2 + dist[:, k]**2)[:, None]
+               for i, j, k in triples]
+    g, gw = _G16
+    t = 0.5 * (g + 1.0)
+    edges = np.sort(np.clip(np.concatenate([np.zeros((len(xs), 1)), *breaks,
+                                            np.full((len(xs), 1), reach)], axis=1), 0, reach),
+                    axis=1)
+    a, b = edges[:, :-1, None], edges[:, 1:, None]
+    r = (a + (b - a) * 0.5 * (1.0 - np.cos(np.pi * t))).reshape(len(xs), -1)
+    dr = ((b - a) * 0.5 * np.pi * np.sin(np.pi * t) * 0.5 * gw).reshape(len(xs), -1)
+    cut = np.minimum(dist[:, None, :] / np.maximum(r[..., None], 1e-300), 1.0)
+    sigma = 1.0 - np.sum(0.5 * (1.0 - cut), axis=-1)
+    for i, j in pairs:
+        sigma += _beyond(r, dist[:, i:i + 1], dist[:, j:j + 1], None)
+    for i, j, k in triples:
+        sigma -= _beyond(r, dist[:, i:i + 1], dist[:, j:j + 1], dist[:, k:k + 1])
     return np.sum(kernel.value(r, h, 3) * 4.0 * np.pi * r**2 * sigma * dr, axis=1)
 
 
