@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Annulus, Ball, Box
+from .geometry import Annulus, Ball, Box, Polygon
 
 __all__ = ["ParticleSet", "LATTICES", "fill", "first_spacing", "quadrature", "polar_quadrature",
            "layer", "layer_volume", "polar_layer", "polar"]
@@ -155,9 +155,12 @@ def quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
     """Gauss-Legendre nodes and weights of ``order`` points per axis in each cell of a grid of
     ~``spacing`` aligned with the walls: the sources of the continuous formulation (the integral
     of the seed's "continuous SPH", evaluated by quadrature). A box gets cells aligned with its
-    axes, a disc or an annulus polar cells (:func:`polar_quadrature`); either way the cells end
+    axes, a polygon with axis-parallel edges (the L-shape) the cells of its bounding box that it
+    holds, a disc or an annulus polar cells (:func:`polar_quadrature`); either way the cells end
     exactly at the walls, so an integrand cut at a wall is integrated without a kink inside a
     cell."""
+    if isinstance(domain, Polygon):
+        return _rectilinear_quadrature(domain, spacing, order)
     if not isinstance(domain, Box):
         return polar_quadrature(domain, spacing, order)
     counts, dx = _cells(domain, spacing)
@@ -169,6 +172,31 @@ def quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
         weights.append(np.tile(0.5 * dx[k] * gw, counts[k]))
     x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
     w = np.prod(np.stack([a.ravel() for a in np.meshgrid(*weights, indexing="ij")]), axis=0)
+    return ParticleSet(x, w, tuple(dx))
+
+
+def _rectilinear_quadrature(domain, spacing: float, order: int) -> ParticleSet:
+    """Gauss nodes in the cells of ~``spacing`` over the bounding box of a polygon whose edges
+    are parallel to the axes, keeping the cells whose centre it holds: every vertex must fall on
+    a cell corner, so that the cells tile the polygon exactly."""
+    v = np.asarray(domain.vertices, float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    if not np.all((v == np.roll(v, -1, axis=0)).any(axis=1)):
+        raise ValueError("the continuous level's cells tile polygons with axis-parallel edges only")
+    counts = np.maximum(1, np.rint((hi - lo) / spacing)).astype(int)
+    dx = (hi - lo) / counts
+    steps = (v - lo) / dx
+    if np.abs(steps - np.rint(steps)).max() > 1e-9:
+        raise ValueError(f"cells of {dx[0]:.4g} x {dx[1]:.4g} do not end at the polygon's "
+                         "vertices")
+    centres = [lo[k] + (np.arange(counts[k]) + 0.5) * dx[k] for k in range(2)]
+    c = np.stack([a.ravel() for a in np.meshgrid(*centres, indexing="ij")], axis=1)
+    c = c[domain.interior(c)]
+    g, gw = np.polynomial.legendre.leggauss(order)
+    ga, gb = np.meshgrid(0.5 * g, 0.5 * g, indexing="ij")
+    offsets = np.stack([ga.ravel() * dx[0], gb.ravel() * dx[1]], axis=1)
+    x = (c[:, None, :] + offsets[None]).reshape(-1, 2)
+    w = np.tile(np.outer(0.5 * gw * dx[0], 0.5 * gw * dx[1]).ravel(), len(c))
     return ParticleSet(x, w, tuple(dx))
 
 
@@ -296,8 +324,10 @@ def polar_layer(domain, spacing: float, depth: float, order: int) -> ParticleSet
 def layer_volume(domain, depth: float) -> float:
     """The volume of the region outside the walls closer than ``depth`` to them, which a dummy
     layer fills: a box's walled axes widened by ``depth`` less the box (with the corners), the
-    shells beyond a ball's sphere and on both sides of an annulus's walls; any other domain,
-    its bounding box widened by ``depth`` (more than the layer: an upper bound)."""
+    shells beyond a ball's sphere and on both sides of an annulus's walls; a polygon, a strip of
+    that depth along each edge and a disc of that radius about each vertex (an upper bound of the
+    layer outside, and of the band inside); any other domain, its bounding box widened by
+    ``depth`` (more than the layer: an upper bound)."""
     if isinstance(domain, Box):
         walled = ~np.asarray(domain.periodic)
         length = domain.lengths
@@ -308,4 +338,8 @@ def layer_volume(domain, depth: float) -> float:
         unit = {2: np.pi, 3: 4.0 * np.pi / 3.0}[domain.dim]
         return float(unit * ((outer + depth) ** domain.dim - outer ** domain.dim
                              + inner ** domain.dim - max(inner - depth, 0.0) ** domain.dim))
+    if isinstance(domain, Polygon):    # a strip along each edge and a disc about each vertex
+        v = np.asarray(domain.vertices, float)
+        perimeter = float(np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1).sum())
+        return perimeter * depth + len(v) * np.pi * depth**2
     return float(np.prod(np.asarray(domain.hi) - np.asarray(domain.lo) + 2.0 * depth))

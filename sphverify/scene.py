@@ -51,7 +51,7 @@ BOUNDARY_KINDS = boundary.conditions.SCALAR_KINDS
 VECTOR_KINDS = boundary.conditions.VECTOR_KINDS
 CONDITION_KEYS = {"boundary", "vector_boundary", "robin_coefficients"}
 LATTICES = ("cartesian", "hexagonal", "jittered", "polar")
-CONTINUOUS_KINDS = (*BOX_KINDS, "disc", "annulus")   # Gauss quadratures: particles.quadrature
+CONTINUOUS_KINDS = (*BOX_KINDS, "disc", "annulus", "lshape")   # particles.quadrature
 
 
 @dataclass(frozen=True)
