@@ -254,14 +254,10 @@ BALL = {"name": "b", "dim": 3, "domain": {"kind": "ball", "center": [0, 0, 0], "
                   "levels": ["continuous"]}}
 
 
-@pytest.mark.parametrize("kind, domain, dim", [
-    ("ball", {"kind": "ball", "center": [0, 0, 0], "radius": 1.0}, 3),
-    ("lshape", {"kind": "lshape"}, 2)])
-def test_continuous_level_is_refused_where_no_quadrature_is_built(kind, domain, dim):
-    with pytest.raises(SceneError, match=r"study\.levels.*Gauss quadrature.*disc, annulus "
-                                         rf"only \(this is a {kind}\)"):
-        sv.scene_from_dict(BALL | {"dim": dim, "domain": domain,
-                                   "field": {"kind": "analytic", "u": "x + y"}})
+def test_continuous_level_is_refused_where_no_quadrature_is_built():
+    with pytest.raises(SceneError, match=r"study\.levels.*Gauss quadrature.*disc, annulus, "
+                                         r"lshape only \(this is a ball\)"):
+        sv.scene_from_dict(BALL | {"field": {"kind": "analytic", "u": "x + y"}})
 
 
 def test_continuous_level_on_a_3d_ball_is_refused_in_one_line(tmp_path):
