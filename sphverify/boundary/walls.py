@@ -480,6 +480,20 @@ def _gamma_slab(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.nd
     return np.sum(kernel.value(r, h, 3) * 4.0 * np.pi * r**2 * sigma * dr, axis=1)
 
 
+def _mapped_radii(breaks: list, n: int, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """(r, dr) (n, P*16) of the r-integral over [0, reach] split at ``breaks`` (a list of (n, k)
+    arrays): 16 Gauss points on each panel [a, b] mapped by r = a + (b - a)(1 - cos pi t)/2,
+    which makes a square-root end of the integrand smooth."""
+    g, gw = _G16
+    t = 0.5 * (g + 1.0)
+    edges = np.sort(np.clip(np.concatenate([np.zeros((n, 1)), *breaks, np.full((n, 1), reach)],
+                                           axis=1), 0, reach), axis=1)
+    a, b = edges[:, :-1, None], edges[:, 1:, None]
+    r = a + (b - a) * 0.5 * (1.0 - np.cos(np.pi * t))
+    dr = (b - a) * 0.5 * np.pi * np.sin(np.pi * t) * 0.5 * gw
+    return r.reshape(n, -1), dr.reshape(n, -1)
+
+
 def _beyond(r: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray | None) -> np.ndarray:
     """The fraction of the sphere of radius r (n, R) beyond two orthogonal planes at distances
     a, b (n, 1) from its centre, c2, and with c beyond a third orthogonal one too, c3 (module
@@ -512,14 +526,7 @@ def _gamma_box(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.nda
     breaks += [np.hypot(dist[:, i], dist[:, j])[:, None] for i, j in pairs]
     breaks += [np.sqrt(dist[:, i]**2 + dist[:, j]**2 + dist[:, k]**2)[:, None]
                for i, j, k in triples]
-    g, gw = _G16
-    t = 0.5 * (g + 1.0)
-    edges = np.sort(np.clip(np.concatenate([np.zeros((len(xs), 1)), *breaks,
-                                            np.full((len(xs), 1), reach)], axis=1), 0, reach),
-                    axis=1)
-    a, b = edges[:, :-1, None], edges[:, 1:, None]
-    r = (a + (b - a) * 0.5 * (1.0 - np.cos(np.pi * t))).reshape(len(xs), -1)
-    dr = ((b - a) * 0.5 * np.pi * np.sin(np.pi * t) * 0.5 * gw).reshape(len(xs), -1)
+    r, dr = _mapped_radii(breaks, len(xs), reach)
     cut = np.minimum(dist[:, None, :] / np.maximum(r[..., None], 1e-300), 1.0)
     sigma = 1.0 - np.sum(0.5 * (1.0 - cut), axis=-1)
     for i, j in pairs:
@@ -545,15 +552,7 @@ def _gamma_2d(domain, xs: np.ndarray, kernel, h: float, reach: float) -> np.ndar
     if len(vertices):
         dist = np.linalg.norm(xs[:, None, :] - vertices[None], axis=2)
         breaks.append(dist[:, dist.min(axis=0) < reach])
-    g, gw = _G16
-    t = 0.5 * (g + 1.0)
-    edges = np.sort(np.clip(np.concatenate([np.zeros((len(xs), 1)), *breaks,
-                                            np.full((len(xs), 1), reach)], axis=1), 0, reach),
-                    axis=1)
-    a, b = edges[:, :-1, None], edges[:, 1:, None]
-    r = a + (b - a) * 0.5 * (1.0 - np.cos(np.pi * t))
-    dr = (b - a) * 0.5 * np.pi * np.sin(np.pi * t) * 0.5 * gw
-    r, dr = r.reshape(len(xs), -1), dr.reshape(len(xs), -1)
+    r, dr = _mapped_radii(breaks, len(xs), reach)
     sigma = _sigma(domain, walls, xs, np.maximum(r, 1e-300))
     return np.sum(kernel.value(r, h, 2) * 2 * np.pi * r * sigma * dr, axis=1)
 
