@@ -6,29 +6,30 @@ peak memory is, per neighbour pair (fluid and image sources together),
 
     bytes/pair = MARGIN * max(TRANSIENT[d], BASE[d] + 8 * (coefficient arrays kept)),
 
-where the coefficient arrays kept are the entries of the largest operator form (n_out x n_in: 1
-for an interpolation, d for a gradient or divergence, d^2 for the Cleary Laplacian; a task holds
-one form's tables at a time) times the number of distinct ways the treatments close the support
+where the coefficient arrays kept are the entries of the largest operator form (n_out x n_in: 1 for
+an interpolation, d for a gradient or divergence, d^2 for the Cleary Laplacian; a task holds one
+form's tables at a time) times the number of distinct ways the treatments close the support
 (``Treatment.closing``: plain sums, Shepard rows, mirror images, a dummy layer, wall nodes, each
-renormalised or not: each has its own assembled operators), plus two per renormalised closing
-(its rows' scaled copies of w and f). TRANSIENT is the peak of building one block (distances,
-kernel values, slopes), and MARGIN = 1.25 covers the temporaries of building and measuring a
-form (round-off level, reference error). Measured on the current code (the peak resident
-memory of one task minus the memory before it) for the finest tasks of eight 1-D and 2-D library
-scenes, two tasks of catalogue-box3d and the task of ``tests/test_hostile.py``, the peaks were
-0.31-1.13 times the formula without MARGIN (1.13: catalogue-mps; 1.09: catalogue-1d, 14
-treatments closing the support in 8 ways, 5 renormalised; the low end is catalogue-lshape,
-whose dummy layer is bounded by the polygon's widened bounding box). The lattice defect's and
-the corrected forms' moments, once per-pair temporaries that this margin and BASE covered, are
-compiled passes now; BASE lost the Shepard copies when they became their own term. Counting
-the closings by (ghosts, Shepard) alone, as before, had estimated 105 MB for catalogue-1d's
-188 MB. The pairs are bounded per target by the support ball and by all the sources
-there are -- the domain, widened on every axis that has images (periodic copies, or mirror ghosts
-when a treatment uses them) by min(support, length) on each side -- so a support wider than the
-domain is not counted as empty space; a ball cut by a wall without images counts whole, so the
-estimate is up to twice the peak of a 3-D truncation-only task (on the safe side). The hole it
-closes: ``h_over_eps = 3000`` with h = 0.25 on a unit interval had ~1.1e8 pairs, under an old
-limit of 1.5e8 pairs that assumed ~67 bytes a pair; at 80-180 bytes a pair it needed 9-26 GB.
+renormalised or not: each has its own assembled operators), plus two per renormalised closing (its
+rows' scaled copies of w and f). TRANSIENT is the peak of building one block (distances, kernel
+values, slopes), and MARGIN = 1.25 covers the temporaries of building and measuring a form
+(round-off level, reference error). Measured on the current code (the peak resident memory of one
+task minus the memory before it) for the finest tasks of eight 1-D and 2-D library scenes, two tasks
+of catalogue-box3d and the task of ``tests/test_hostile.py``, the peaks were 0.31-1.13 times the
+formula without MARGIN (1.13: catalogue-mps; 1.09: catalogue-1d, 14 treatments closing the support
+in 8 ways, 5 renormalised; the low end is catalogue-lshape, whose dummy layer was then bounded by
+the polygon's widened bounding box; bounded by strips along its edges and discs at its vertices, its
+tasks measure 0.33-0.55 of the formula). The lattice defect's and the corrected forms' moments, once
+per-pair temporaries that this margin and BASE covered, are compiled passes now; BASE lost the
+Shepard copies when they became their own term. Counting the closings by (ghosts, Shepard) alone, as
+before, had estimated 105 MB for catalogue-1d's 188 MB. The pairs are bounded per target by the
+support ball and by all the sources there are -- the domain, widened on every axis that has images
+(periodic copies, or mirror ghosts when a treatment uses them) by min(support, length) on each side
+-- so a support wider than the domain is not counted as empty space; a ball cut by a wall without
+images counts whole, so the estimate is up to twice the peak of a 3-D truncation-only task (on the
+safe side). The hole it closes: ``h_over_eps = 3000`` with h = 0.25 on a unit interval had ~1.1e8
+pairs, under an old limit of 1.5e8 pairs that assumed ~67 bytes a pair; at 80-180 bytes a pair it
+needed 9-26 GB.
 
 At the continuous level the sources are the quadrature's nodes, 5^d and 3^d per cell. At either
 level a treatment whose dummy values are interpolated from the fluid (Adami's Shepard sums,

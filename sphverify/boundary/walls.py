@@ -301,15 +301,15 @@ def _face_nodes(domain, face, x: np.ndarray, reach: float, knots: np.ndarray):
     (``_plane_nodes``), the others the clipped one."""
     d = face.distance(x)
     near = np.flatnonzero(d < reach)
-    edges = _face_edges(domain, face, face.foot(x[near]))
+    foot = face.foot(x[near])
+    edges = _face_edges(domain, face, foot)
     cut = (edges < np.sqrt(reach**2 - d[near] ** 2)[:, None]).any(axis=1)
     free = near[~cut]
     idx, pos, w = _plane_nodes(face, x[free], reach, knots)
     rows, ys, area = [np.repeat(free[idx], pos.shape[1])], [pos.reshape(-1, 3)], [w.ravel()]
     if cut.any():
         clip = near[cut]
-        cpos, cw = _clipped_plane_nodes(face, face.foot(x[clip]), d[clip], edges[cut], reach,
-                                        knots)
+        cpos, cw = _clipped_plane_nodes(face, foot[cut], d[clip], edges[cut], reach, knots)
         keep = cw > 0
         rows.append(np.repeat(clip, keep.sum(axis=1)))
         ys.append(cpos[keep])
