@@ -13,6 +13,7 @@ import pytest
 
 from sphverify import jit, neighbors, operators, study
 from sphverify.kernels import KERNELS, Kernel, compiled_shape, get_kernel
+from sphverify.operators.pairs import Product, dense
 from sphverify.scene import scene_from_dict
 
 
@@ -202,8 +203,8 @@ def test_threaded_and_serial_compilations_are_cached_apart(tmp_path):
     code = ("import numpy as np\n"
             "from sphverify.operators import pairs as op\n"
             "ip, d = np.array([0, 1]), np.ones(1)\n"
-            "op._csr_rowsum[0](ip, d)\n"
-            "op._csr_rowsum[1](ip, d)\n"
+            "op._csr_rowsum[0](ip, d, d)\n"
+            "op._csr_rowsum[1](ip, d, d)\n"
             "print(sum(op._csr_rowsum[1].stats.cache_hits.values()))\n")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
@@ -213,14 +214,30 @@ def test_threaded_and_serial_compilations_are_cached_apart(tmp_path):
     assert names == ["pairs._csr_rowsum_py", "pairs._csr_rowsum_py_serial"]
 
 
-def test_block_product_is_numpys_product():
-    """Block.product (the coefficient tables' products, by a compiled threaded pass) gives
-    numpy's products bit for bit, for an array and for a number, on the threaded path."""
+def test_a_product_coefficient_is_numpys_product_in_every_pass():
+    """A coefficient kept as its two factors (pairs.Product: the gradient's f x_ij,k, the Morris
+    Laplacian's -2 f) stores to numpy's products bit for bit, for an array and for a number,
+    on the threaded path; and every pass over the pairs gives, on the factors, the very numbers
+    it gives on the stored product."""
     rng = np.random.default_rng(3)
     x = rng.uniform(size=(20_000, 2))
     b = operators.block(x, x, np.full(len(x), 1 / len(x)), get_kernel("cubic"), 0.008)
     assert b.pairs.n_pairs >= jit.PARALLEL_WORK
-    np.testing.assert_array_equal(b.product(b.f, b.dx[:, 1]), b.f * b.dx[:, 1])
-    np.testing.assert_array_equal(b.product(b.f, -2.0), -2.0 * b.f)
     strided = rng.normal(size=(b.pairs.n_pairs, 2))[:, 0]
-    np.testing.assert_array_equal(b.product(b.w, strided), b.w * strided)
+    cases = [(Product.of(b.f, b.dx[:, 1]), b.f * b.dx[:, 1]),
+             (Product.of(b.f, -2.0), -2.0 * b.f), (Product.of(b.w, strided), b.w * strided)]
+    v, weights = rng.normal(size=len(x)), rng.normal(size=(len(x), 3))
+    for lazy, stored in cases:
+        np.testing.assert_array_equal(dense(lazy), stored)
+        np.testing.assert_array_equal(np.asarray(lazy), stored)
+        for twin in (lazy, stored):
+            assert isinstance(b.rowsum(twin), np.ndarray)
+        pairs_of = [lambda c: b.rowsum(c), lambda c: b.matvec(c, v),
+                    lambda c: b.absmatvec(c, v), lambda c: b.moments(c, 1),
+                    lambda c: b.moments(c, 2), lambda c: b.rowcombine(weights, [c, b.w, c]),
+                    lambda c: b.matrix(c) @ v]
+        for run in pairs_of:
+            np.testing.assert_array_equal(run(lazy), run(stored))
+        for got, want in zip(b.matvecs([lazy, b.w, lazy, lazy], v),
+                             b.matvecs([stored, b.w, stored, stored], v)):
+            np.testing.assert_array_equal(got, want)

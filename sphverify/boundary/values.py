@@ -21,6 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..operators import Assembled, Entry
+from ..operators.pairs import dense
 
 __all__ = ["ValueMap", "PairValues", "copy", "data", "mixing", "settle", "as_maps"]
 
@@ -113,7 +114,7 @@ def settle(op: Assembled, maps: list[ValueMap]) -> Assembled:
             for ib, (b, m) in enumerate(zip(op.blocks, maps)):
                 if m.pair is None:
                     continue
-                base = e.coef[ib]
+                base = dense(e.coef[ib])
                 coef[ib] = base * m.pair.alpha
                 diag += b.rowsum(base * m.pair.beta)
                 extra = b.rowsum(base * m.pair.gamma[:, c])

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .pairs import Block
+from .pairs import Block, dense
 
 __all__ = ["Entry", "Assembled"]
 
@@ -22,7 +22,9 @@ __all__ = ["Entry", "Assembled"]
 @dataclass(frozen=True)
 class Entry:
     """One scalar entry of an operator: sum_b sum_j coef[b]_ij u_b,j + diag_i u_i + const_i
-    (``const``: terms that carry no unknown, e.g. pair-dependent ghost values; None for 0)."""
+    (``const``: terms that carry no unknown, e.g. pair-dependent ghost values; None for 0).
+    A coefficient is an array over the block's pairs or a ``pairs.Product`` of two (not
+    stored)."""
 
     coef: list[np.ndarray]
     diag: np.ndarray
@@ -65,6 +67,13 @@ class Assembled:
                 if e.const is not None:
                     out[:, a] += e.const
         return out
+
+    def stored(self) -> "Assembled":
+        """The same operator with its ``Product`` coefficients multiplied out, once: for a
+        caller that reads every coefficient several times (a pass over a Product reads both its
+        factors, over a stored coefficient one array). The same numbers."""
+        return Assembled([[Entry([dense(c) for c in e.coef], e.diag, e.const) for e in row]
+                          for row in self.entries], self.blocks)
 
     def constant(self) -> np.ndarray:
         """The terms without an unknown, stacked per output (component-major), (n_out n,)."""

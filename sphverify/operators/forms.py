@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import plugins
 from .assembled import Assembled, Entry
-from .pairs import Block
+from .pairs import Block, Product
 
 __all__ = ["OperatorForm", "OPERATORS", "register_operator", "get_operator", "assemble"]
 
@@ -55,9 +55,10 @@ def _zero(b: Block) -> np.ndarray:
 def _grad_kernel(b: Block, k: int) -> np.ndarray:
     """Component k of V_j grad_i W_ij on a volume block; on a wall's value nodes A_s W_is n_k,
     the boundary term of the integration by parts int_Omega u grad_x W + oint u W n dS
-    = int_Omega grad u W (Macia et al. 2012, PTP 128:439, eq. 14); 0 on flux nodes."""
+    = int_Omega grad u W (Macia et al. 2012, PTP 128:439, eq. 14); 0 on flux nodes. On a volume
+    block the product f x_ij,k is not stored (``pairs.Product``)."""
     if b.channel == "volume":
-        return b.product(b.f, b.dx[:, k])
+        return Product.of(b.f, b.dx[:, k])
     if b.channel == "value":
         return b.w * b.wall.normal[b.pairs.indices, k]
     return _zero(b)
@@ -109,9 +110,10 @@ def _morris_kernel(b: Block) -> np.ndarray:
     """-2 V_j W'/r on a volume block. On the walls: with Dirichlet data the Takeda wall term
     (2/d_i) A_s W_is (u_w - u_i), the Takeda extension integrated in closed form over the region
     behind a flat wall (docs/theory.md §4.6; Takeda et al. 1994); with Neumann data the naive
-    term 2 A_s W_is du/dn (docs/theory.md §4.6: it leaves an O(1) error)."""
+    term 2 A_s W_is du/dn (docs/theory.md §4.6: it leaves an O(1) error). On a volume block -2 f
+    is not stored (``pairs.Product``)."""
     if b.channel == "volume":
-        return b.product(b.f, -2.0)
+        return Product.of(b.f, -2.0)
     j = b.pairs.indices
     if b.channel == "value":
         if b.wall.pair_depth > 0:

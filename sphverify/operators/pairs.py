@@ -2,9 +2,15 @@
 
 A block carries, per pair, dx = x_i - y_j, the volume-weighted kernel ``w = V_j W_ij`` and
 ``f = V_j W'(r_ij)/r_ij`` (so V_j grad_i W_ij = f x_ij), and the compiled passes over its CSR pairs
-(row sums, mat-vecs, products, row and source scalings) that the operator forms are built from
-(``operators.forms``). ``block`` finds the pairs and their values in one search
+(row sums, mat-vecs, moments, row combinations and scalings) that the operator forms are built
+from (``operators.forms``). ``block`` finds the pairs and their values in one search
 (``neighbors.search``); ``make_block`` computes the values on given pairs.
+
+A coefficient that is a product of two per-pair factors (the gradient's f x_ij,k, the Morris
+Laplacian's -2 f) is kept as a ``Product`` and never stored: every pass forms c_ij = a_ij b_ij as
+it reads the pair -- one rounding, the number a stored product holds -- so an operator that a real
+SPH code would evaluate straight from its kernel values is evaluated that way here, without a
+per-pair array written once and read once.
 """
 
 from __future__ import annotations
@@ -14,13 +20,67 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.sparse as sp
+from numba import types
+from numba.extending import overload
 
 from .. import neighbors
 from ..jit import both, pick
 from ..kernels import Kernel, compiled_shape, pair_weights
 from ..neighbors import Pairs
 
-__all__ = ["Wall", "Block", "block", "make_block", "warm_up"]
+__all__ = ["Wall", "Block", "Product", "dense", "block", "make_block", "warm_up"]
+
+@dataclass(frozen=True, eq=False)
+class Product:
+    """A pair coefficient c_ij = a_ij b_ij kept as its two factors (``b`` a number: the same on
+    every pair). The passes of ``Block`` form each c_ij as they read it; ``dense`` (or numpy,
+    through ``__array__``) stores it."""
+
+    a: np.ndarray
+    b: np.ndarray | float
+
+    @classmethod
+    def of(cls, a: np.ndarray, b: np.ndarray | float) -> "Product":
+        """a_ij b_ij, or a_ij b for a number b."""
+        return cls(np.ascontiguousarray(a, float),
+                   np.ascontiguousarray(b, float) if np.ndim(b) else float(b))
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+    def __array__(self, dtype=None, copy=None):
+        out = dense(self)
+        return out if dtype is None else out.astype(dtype)
+
+
+def dense(c: np.ndarray | Product) -> np.ndarray:
+    """The coefficient ``c`` as a stored array (a ``Product`` multiplied out, by the compiled
+    pass that every other pass forms its c_ij with: the same numbers)."""
+    if not isinstance(c, Product):
+        return c
+    out = np.empty(len(c.a))
+    pick(_product, len(out))(c.a, c.b, out)
+    return out
+
+
+def _factors(c: np.ndarray | Product) -> tuple[np.ndarray, np.ndarray | float | None]:
+    """(a, b) with c_ij = a_ij b_ij; a stored coefficient: (c, None)."""
+    if isinstance(c, Product):
+        return c.a, c.b
+    return np.ascontiguousarray(c, float), None
+
+
+def _at(a, b, k):
+    """c_k = a_k b_k, a_k b for a number b, a_k for b None (compiled for each: ``_at_typed``)."""
+
+
+@overload(_at, inline="always")
+def _at_typed(a, b, k):
+    if isinstance(b, types.Array):
+        return lambda a, b, k: a[k] * b[k]
+    if isinstance(b, types.NoneType):
+        return lambda a, b, k: a[k]
+    return lambda a, b, k: a[k] * b
 
 
 @dataclass(frozen=True)
@@ -65,49 +125,49 @@ class Block:
     def n_targets(self) -> int:
         return len(self.pairs.indptr) - 1
 
-    def matrix(self, data: np.ndarray) -> sp.csr_matrix:
+    def matrix(self, data: np.ndarray | Product) -> sp.csr_matrix:
         """The (n_targets, n_sources) CSR matrix with ``data`` on the pairs."""
         p = self.pairs
-        return sp.csr_matrix((data, p.indices, p.indptr), shape=(self.n_targets, p.n_sources))
+        return sp.csr_matrix((dense(data), p.indices, p.indptr),
+                             shape=(self.n_targets, p.n_sources))
 
-    def rowsum(self, data: np.ndarray) -> np.ndarray:
+    def rowsum(self, data: np.ndarray | Product) -> np.ndarray:
         """sum_j data_ij for every target i."""
-        return pick(_csr_rowsum, len(data))(self.pairs.indptr, data)
+        a, b = _factors(data)
+        return pick(_csr_rowsum, len(a))(self.pairs.indptr, a, b)
 
-    def matvec(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def matvec(self, data: np.ndarray | Product, v: np.ndarray) -> np.ndarray:
         """sum_j data_ij v_j for every target i."""
-        return pick(_csr_matvec, len(data))(self.pairs.indptr, self.pairs.indices, data, v)
+        a, b = _factors(data)
+        return pick(_csr_matvec, len(a))(self.pairs.indptr, self.pairs.indices, a, b, v)
 
-    def absmatvec(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def absmatvec(self, data: np.ndarray | Product, v: np.ndarray) -> np.ndarray:
         """sum_j |data_ij| v_j for every target i."""
-        return pick(_csr_absmatvec, len(data))(self.pairs.indptr, self.pairs.indices, data, v)
-    def product(self, a: np.ndarray, b: np.ndarray | float) -> np.ndarray:
-        """a_ij b_ij over the pairs (or a_ij b for a number b): numpy's products, by a compiled
-        pass threaded by the work."""
-        out = np.empty(len(a))
-        factor = np.ascontiguousarray(b, float) if np.ndim(b) else np.full(1, float(b))
-        pick(_product, len(a))(np.ascontiguousarray(a, float), factor, out)
-        return out
+        a, b = _factors(data)
+        return pick(_csr_absmatvec, len(a))(self.pairs.indptr, self.pairs.indices, a, b, v)
 
-    def matvecs(self, data: list[np.ndarray], v: np.ndarray) -> list[np.ndarray]:
+    def matvecs(self, data: list[np.ndarray | Product], v: np.ndarray) -> list[np.ndarray]:
         """[sum_j d_ij v_j for d in data]: the same numbers as ``matvec`` on each, up to three
         per pass over the pairs (the indices and v_j are read once for all)."""
         p, out = self.pairs, []
         for k in range(0, len(data), 3):
-            group = data[k:k + 3]
+            group = [_factors(d) for d in data[k:k + 3]]
             m = len(group)
             group = group + [group[0]] * (3 - m)
-            res = pick(_csr_matvec3, m * p.n_pairs)(p.indptr, p.indices, *group, v, m)
+            res = pick(_csr_matvec3, m * p.n_pairs)(p.indptr, p.indices,
+                                                     *[f for ab in group for f in ab], v, m)
             out += list(res[:m])
         return out
 
-    def moments(self, data: np.ndarray, order: int, full: bool = False) -> np.ndarray:
+    def moments(self, data: np.ndarray | Product, order: int,
+                full: bool = False) -> np.ndarray:
         """Per target the moment of ``data`` over its pairs in xi = y_j - x_i: sum_j d_ij xi_a
         (order 1, (n, d)) or sum_j (d_ij xi_a) xi_b (order 2, (n, d, d); the upper triangle
         mirrored unless ``full``), each sum in the pairs' order -- the numbers of
         ``rowsum(data * xi[:, a] * xi[:, b])`` without its per-pair temporaries."""
-        sums = pick(_csr_moments, len(data))(self.pairs.indptr, np.ascontiguousarray(data, float),
-                                             np.asarray(self.dx), order, full)
+        a, b = _factors(data)
+        sums = pick(_csr_moments, len(a))(self.pairs.indptr, a, b, np.asarray(self.dx), order,
+                                          full)
         return sums[:, :, 0] if order == 1 else sums
 
     def outer(self, data: np.ndarray) -> np.ndarray:
@@ -117,14 +177,15 @@ class Block:
         pick(_outer, len(data))(np.ascontiguousarray(data, float), np.asarray(self.dx), out)
         return out
 
-    def rowcombine(self, weights: np.ndarray, data: list[np.ndarray]) -> np.ndarray:
+    def rowcombine(self, weights: np.ndarray, data: list[np.ndarray | Product]) -> np.ndarray:
         """sum_k weights_ik data_k,ij over the pairs, k < 3, added in k's order: the numbers of
         ``sum(weights[rows, k] * data[k] for k)`` without its per-pair temporaries."""
         m = len(data)
-        group = list(data) + [data[0]] * (3 - m)
+        group = [_factors(d) for d in data]
+        group = group + [group[0]] * (3 - m)
         out = np.empty(self.pairs.n_pairs)
         pick(_csr_rowcombine, len(out))(self.pairs.indptr, np.ascontiguousarray(weights, float),
-                                        *group, m, out)
+                                        *[f for ab in group for f in ab], m, out)
         return out
 
     def scaled(self, row_factor: np.ndarray | None = None,
@@ -142,13 +203,13 @@ class Block:
         return Block(p, self.dx, w, f, self.y, self.channel, self.wall, volume)
 
 
-def _csr_matvec_py(indptr, indices, data, v):
+def _csr_matvec_py(indptr, indices, a, b, v):
     n = len(indptr) - 1
     out = np.zeros(n)
     for i in numba.prange(n):
         s = 0.0
         for k in range(indptr[i], indptr[i + 1]):
-            s += data[k] * v[indices[k]]
+            s += _at(a, b, k) * v[indices[k]]
         out[i] = s
     return out
 
@@ -156,20 +217,22 @@ def _csr_matvec_py(indptr, indices, data, v):
 _csr_matvec = both(_csr_matvec_py)
 
 
-def _csr_absmatvec_py(indptr, indices, data, v):
+def _csr_absmatvec_py(indptr, indices, a, b, v):
     n = len(indptr) - 1
     out = np.zeros(n)
     for i in numba.prange(n):
         s = 0.0
         for k in range(indptr[i], indptr[i + 1]):
-            s += abs(data[k]) * v[indices[k]]
+            s += abs(_at(a, b, k)) * v[indices[k]]
         out[i] = s
     return out
 
 
 _csr_absmatvec = both(_csr_absmatvec_py)
-def _csr_matvec3_py(indptr, indices, d0, d1, d2, v, m):
-    """(sum_j d0_ij v_j, ...) for the first m of d0, d1, d2: each sum in the order of
+
+
+def _csr_matvec3_py(indptr, indices, a0, b0, a1, b1, a2, b2, v, m):
+    """(sum_j d0_ij v_j, ...) for the first m of d0, d1, d2 (d = a b): each sum in the order of
     _csr_matvec, the rows' indices and v_j read once."""
     n = len(indptr) - 1
     o0, o1, o2 = np.zeros(n), np.zeros(n if m > 1 else 0), np.zeros(n if m > 2 else 0)
@@ -177,11 +240,11 @@ def _csr_matvec3_py(indptr, indices, d0, d1, d2, v, m):
         s0 = s1 = s2 = 0.0
         for k in range(indptr[i], indptr[i + 1]):
             vj = v[indices[k]]
-            s0 += d0[k] * vj
+            s0 += _at(a0, b0, k) * vj
             if m > 1:
-                s1 += d1[k] * vj
+                s1 += _at(a1, b1, k) * vj
             if m > 2:
-                s2 += d2[k] * vj
+                s2 += _at(a2, b2, k) * vj
         o0[i] = s0
         if m > 1:
             o1[i] = s1
@@ -193,13 +256,13 @@ def _csr_matvec3_py(indptr, indices, d0, d1, d2, v, m):
 _csr_matvec3 = both(_csr_matvec3_py)
 
 
-def _csr_rowsum_py(indptr, data):
+def _csr_rowsum_py(indptr, a, b):
     n = len(indptr) - 1
     out = np.zeros(n)
     for i in numba.prange(n):
         s = 0.0
         for k in range(indptr[i], indptr[i + 1]):
-            s += data[k]
+            s += _at(a, b, k)
         out[i] = s
     return out
 
@@ -207,10 +270,10 @@ def _csr_rowsum_py(indptr, data):
 _csr_rowsum = both(_csr_rowsum_py)
 
 
-def _csr_moments_py(indptr, data, dx, order, full):
-    """out[i, a, b] = sum_k (data_k xi_k,a) xi_k,b (order 2; b >= a unless ``full``, the rest
-    mirrored) or out[i, a, 0] = sum_k data_k xi_k,a (order 1), xi = -dx, summed in k's order
-    (a row's pairs read once per component: they are in cache, and the sum stays in a
+def _csr_moments_py(indptr, ca, cb, dx, order, full):
+    """out[i, a, b] = sum_k (c_k xi_k,a) xi_k,b (order 2; b >= a unless ``full``, the rest
+    mirrored) or out[i, a, 0] = sum_k c_k xi_k,a (order 1), c = ca cb, xi = -dx, summed in k's
+    order (a row's pairs read once per component: they are in cache, and the sum stays in a
     register)."""
     n, d = len(indptr) - 1, dx.shape[1]
     out = np.zeros((n, d, d))
@@ -219,13 +282,13 @@ def _csr_moments_py(indptr, data, dx, order, full):
             if order == 1:
                 s = 0.0
                 for k in range(indptr[i], indptr[i + 1]):
-                    s += data[k] * -dx[k, a]
+                    s += _at(ca, cb, k) * -dx[k, a]
                 out[i, a, 0] = s
                 continue
             for b in range(0 if full else a, d):
                 s = 0.0
                 for k in range(indptr[i], indptr[i + 1]):
-                    s += data[k] * -dx[k, a] * -dx[k, b]
+                    s += _at(ca, cb, k) * -dx[k, a] * -dx[k, b]
                 out[i, a, b] = s
         if order == 2 and not full:
             for a in range(d):
@@ -250,17 +313,18 @@ def _outer_py(data, dx, out):
 _outer = both(_outer_py)
 
 
-def _csr_rowcombine_py(indptr, weights, d0, d1, d2, m, out):
-    """out_ij = 0 + weights_i0 d0_ij [+ weights_i1 d1_ij [+ weights_i2 d2_ij]] (m terms)."""
+def _csr_rowcombine_py(indptr, weights, a0, b0, a1, b1, a2, b2, m, out):
+    """out_ij = 0 + weights_i0 d0_ij [+ weights_i1 d1_ij [+ weights_i2 d2_ij]] (m terms,
+    d = a b)."""
     n = len(indptr) - 1
     for i in numba.prange(n):
         for k in range(indptr[i], indptr[i + 1]):
             s = 0.0
-            s += weights[i, 0] * d0[k]
+            s += weights[i, 0] * _at(a0, b0, k)
             if m > 1:
-                s += weights[i, 1] * d1[k]
+                s += weights[i, 1] * _at(a1, b1, k)
             if m > 2:
-                s += weights[i, 2] * d2[k]
+                s += weights[i, 2] * _at(a2, b2, k)
             out[k] = s
 
 
@@ -285,14 +349,9 @@ _csr_scale = both(_csr_scale_py)
 
 
 def _product_py(a, b, out):
-    """out = a * b elementwise, or a * b[0] for a single-entry b."""
-    n = len(a)
-    if len(b) == 1 and n != 1:
-        for k in numba.prange(n):
-            out[k] = a[k] * b[0]
-    else:
-        for k in numba.prange(n):
-            out[k] = a[k] * b[k]
+    """out = a * b elementwise, or a * b for a number b."""
+    for k in numba.prange(len(a)):
+        out[k] = _at(a, b, k)
 
 
 _product = both(_product_py)
@@ -316,24 +375,28 @@ _pair_block = both(_pair_block_py)
 
 
 def warm_up() -> None:
-    """Run both compilations of the loops the study uses once (loads the machine code; the
-    study's blocks come from ``block``, so make_block's pass compiles on its first call)."""
+    """Run both compilations of the loops the study uses once, for a stored coefficient and a
+    ``Product`` of two arrays or of an array and a number (loads the machine code; the study's
+    blocks come from ``block``, so make_block's pass compiles on its first call)."""
     indptr, indices, data = np.array([0, 1]), np.zeros(1, neighbors.INDEX), np.ones(1)
     out = np.zeros((2, 1))
-    for matvec, matvec3, absmatvec, rowsum, scale, product in zip(
-            _csr_matvec, _csr_matvec3, _csr_absmatvec, _csr_rowsum, _csr_scale, _product):
-        matvec(indptr, indices, data, data)
-        matvec3(indptr, indices, data, data, data, data, 3)
-        absmatvec(indptr, indices, data, data)
-        rowsum(indptr, data)
-        scale(indptr, indices, data, data, data, data, out[0], out[1])
-        product(data, data, out[0])
     dx, weights, tensor = np.zeros((2, 2)), np.ones((1, 3)), np.zeros((2, 2, 2))
-    for moments, outer, rowcombine in zip(_csr_moments, _outer, _csr_rowcombine):
-        for dxk in (dx, dx.T):          # both layouts of the blocks' dx: (n, d) and (d, n).T
-            moments(indptr, data, dxk, 2, False)
+    for matvec, matvec3, absmatvec, rowsum, scale, product, moments, outer, rowcombine in zip(
+            _csr_matvec, _csr_matvec3, _csr_absmatvec, _csr_rowsum, _csr_scale, _product,
+            _csr_moments, _outer, _csr_rowcombine):
+        scale(indptr, indices, data, data, data, data, out[0], out[1])
+        for b in (None, data, 1.0):
+            matvec(indptr, indices, data, b, data)
+            matvec3(indptr, indices, *[data, b] * 3, data, 3)
+            absmatvec(indptr, indices, data, b, data)
+            rowsum(indptr, data, b)
+            if b is not None:               # dense() multiplies Products alone
+                product(data, b, out[0])
+            rowcombine(indptr, weights, *[data, b] * 3, 3, out[0])
+            for dxk in (dx, dx.T):      # both layouts of the blocks' dx: (n, d) and (d, n).T
+                moments(indptr, data, b, dxk, 2, False)
+        for dxk in (dx, dx.T):
             outer(dx[0], dxk, tensor)         # two pairs: dx's rows
-        rowcombine(indptr, weights, data, data, data, 3, out[0])
 
 
 def block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, kernel: Kernel, h: float) -> Block:

@@ -156,9 +156,9 @@ def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
         if form.acts_on not in maps:
             maps[form.acts_on] = boundary.value_maps(treatment, s, field, conditions)
         key = closing + (treatment.name,)
-    if (key, form) not in ops:
-        ops[(key, form)] = (assemble(form, s, blocks[closing], maps.get(form.acts_on), field),
-                            time.perf_counter() - t0)
+    if (key, form) not in ops:       # stored: every case reads its coefficients >= 5 times
+        ops[(key, form)] = (assemble(form, s, blocks[closing], maps.get(form.acts_on),
+                                     field).stored(), time.perf_counter() - t0)
     op, t_assemble = ops[(key, form)]
     if form.acts_on not in maps:
         maps[form.acts_on] = boundary.value_maps(treatment, s, field, conditions)
