@@ -38,6 +38,7 @@ SUBCELLS = 2          # cells per radius along each axis (measured: 2 beats 1 an
 INDEX = np.int32      # source indices (an index set past 2^31 particles does not fit in memory)
 _COUNT, _INDICES, _BLOCK = 0, 1, 2
 _CHUNK = 256          # queries per scratch row
+_INSERTION = 64       # rows up to this long out of order are insertion-sorted, longer ones sorted
 
 
 @dataclass(frozen=True)
@@ -160,7 +161,9 @@ def _walk_py(mode, xs, qorder, ys, order, vs, start, lo, inv, ncell, span, r2, i
             if mode == _COUNT:
                 counts[qorder[t]] = k
                 continue
-            if not ordered:                    # insertion sort by original index
+            if not ordered and k > _INSERTION:  # by original index: keys are distinct
+                row[:k].sort()
+            elif not ordered:                  # insertion sort: short rows, runs nearly merged
                 for p in range(1, k):
                     key = row[p]
                     q = p - 1

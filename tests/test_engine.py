@@ -241,3 +241,19 @@ def test_a_product_coefficient_is_numpys_product_in_every_pass():
         for got, want in zip(b.matvecs([lazy, b.w, lazy, lazy], v),
                              b.matvecs([stored, b.w, stored, stored], v)):
             np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_the_direction_tensor_is_numpys_formula(dim):
+    """Block.direction_tensor (the Cleary Laplacian's weights, one compiled pass) gives numpy's
+    (c f / r^2) dx_a dx_b bit for bit, the self pair divided by 1, on the threaded path."""
+    rng = np.random.default_rng(dim)
+    x = rng.uniform(size=({1: 20_000, 2: 20_000, 3: 6_000}[dim], dim))
+    h = {1: 0.0006, 2: 0.008, 3: 0.06}[dim]
+    b = operators.block(x, x, np.full(len(x), 1 / len(x)), get_kernel("cubic"), h)
+    assert b.pairs.n_pairs >= jit.PARALLEL_WORK
+    r2 = sum(b.dx[:, a] * b.dx[:, a] for a in range(dim))
+    g = -8.0 * b.f / np.where(r2 > 0, r2, 1.0)
+    want = np.stack([np.stack([g * b.dx[:, a] * b.dx[:, c] for c in range(dim)])
+                     for a in range(dim)])
+    np.testing.assert_array_equal(b.direction_tensor(-8.0), want)

@@ -151,3 +151,13 @@ def test_permuted_points_give_the_permuted_pairs(dim):
     q = _check(x[perm], x[perm], radius)
     got = {(perm[i], perm[j]) for i, j in zip(q.rows.tolist(), q.indices.tolist())}
     assert got == set(zip(p.rows.tolist(), p.indices.tolist()))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_long_rows_out_of_order_come_out_sorted(dim):
+    """Rows longer than the insertion sort takes (the continuous level's Gauss nodes: 1e4 per
+    row, in quadrature-cell order) are sorted by a full sort: the same rows as cKDTree's."""
+    rng = np.random.default_rng(30 + dim)
+    x = rng.uniform(size=({2: 3000, 3: 4000}[dim], dim))
+    p = _check(x[:300], x, {2: 0.2, 3: 0.35}[dim])
+    assert np.diff(p.indptr).min() > neighbors._INSERTION

@@ -67,14 +67,15 @@ def _outside(ctx, treatment):
 
 
 def _pair_values(vmap, u_src: np.ndarray, u_own: np.ndarray, rows: np.ndarray,
-                 cols: np.ndarray) -> np.ndarray:
-    """u_ig on the pairs (rows = targets i, cols = sources g): (P u + a)_g, or with pair values
-    alpha (P u + a)_g + beta u_i + gamma."""
-    base = vmap.apply(u_src)[cols]
+                 cols: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """u_ig on the pairs ``keep`` selects (rows = targets i, cols = sources g): (P u + a)_g, or
+    with pair values alpha (P u + a)_g + beta u_i + gamma."""
+    base = vmap.apply(u_src)[cols[keep]]
     p = vmap.pair
     if p is None:
         return base
-    return p.alpha[:, None] * base + p.beta[:, None] * u_own[rows] + p.gamma
+    return (p.alpha[keep, None] * base + p.beta[keep, None] * u_own[rows[keep]]
+            + p.gamma[keep])
 
 
 def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
@@ -100,8 +101,11 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
         if not keep.any():
             continue
         seen = True
-        vals = _pair_values(maps[k], u_src, u_own, rows, cols)[keep]
-        e = vals - field.value(blk.y[cols[keep]])
+        vals = _pair_values(maps[k], u_src, u_own, rows, cols, keep)
+        beyond = np.flatnonzero(mask)           # the continuation, once per source
+        at = np.zeros(len(mask), np.int64)
+        at[beyond] = np.arange(len(beyond))
+        e = vals - field.value(blk.y[beyond])[at[cols[keep]]]
         if not vector:
             dev_n = max(dev_n, float(np.abs(e).max()))
             continue

@@ -130,9 +130,7 @@ def _morris(blocks, dim, x_t):
 
 
 def _cleary(blocks, dim, x_t):
-    r2 = [np.einsum("ij,ij->i", b.dx, b.dx) for b in blocks]
-    xx = {id(b): b.outer(-2.0 * (dim + 2) * b.f / np.where(q > 0, q, 1.0))
-          for b, q in zip(blocks, r2)}
+    xx = {id(b): b.direction_tensor(-2.0 * (dim + 2)) for b in blocks}
     return Assembled([[_entry(blocks, lambda b, a=a, c=c: xx[id(b)][a, c], -1.0)
                        for c in range(dim)] for a in range(dim)], blocks)
 

@@ -170,11 +170,12 @@ class Block:
                                           full)
         return sums[:, :, 0] if order == 1 else sums
 
-    def outer(self, data: np.ndarray) -> np.ndarray:
-        """(d, d, npairs): (data_ij dx_a) dx_b on every pair, the numbers of
-        ``data * dx[:, a] * dx[:, b]`` in one pass."""
-        out = np.empty((self.dx.shape[1],) * 2 + (len(data),))
-        pick(_outer, len(data))(np.ascontiguousarray(data, float), np.asarray(self.dx), out)
+    def direction_tensor(self, factor: float) -> np.ndarray:
+        """(d, d, npairs): ((factor f_ij / r_ij^2) dx_a) dx_b on every pair (the self pair, r = 0,
+        divided by 1): factor V_j W'(r)/r e_ij (x) e_ij with e_ij = x_ij / r_ij, the Cleary
+        Laplacian's weights, in one pass (r^2 summed over the axes in turn)."""
+        out = np.empty((self.dx.shape[1],) * 2 + (len(self.f),))
+        pick(_direction_tensor, len(self.f))(self.f, np.asarray(self.dx), float(factor), out)
         return out
 
     def rowcombine(self, weights: np.ndarray, data: list[np.ndarray | Product]) -> np.ndarray:
@@ -300,17 +301,20 @@ def _csr_moments_py(indptr, ca, cb, dx, order, full):
 _csr_moments = both(_csr_moments_py)
 
 
-def _outer_py(data, dx, out):
-    """out[a, b, k] = (data_k dx_k,a) dx_k,b, one component at a time (contiguous writes)."""
-    n, d = len(data), dx.shape[1]
-    for a in range(d):
-        for b in range(d):
-            o = out[a, b]
-            for k in numba.prange(n):
-                o[k] = data[k] * dx[k, a] * dx[k, b]
+def _direction_tensor_py(f, dx, factor, out):
+    """out[a, b, k] = ((factor f_k / q_k) dx_k,a) dx_k,b, q_k = sum_a dx_k,a^2 (1 where 0)."""
+    n, d = len(f), dx.shape[1]
+    for k in numba.prange(n):
+        q = 0.0
+        for a in range(d):
+            q += dx[k, a] * dx[k, a]
+        g = (factor * f[k]) / (q if q > 0 else 1.0)
+        for a in range(d):
+            for b in range(d):
+                out[a, b, k] = (g * dx[k, a]) * dx[k, b]
 
 
-_outer = both(_outer_py)
+_direction_tensor = both(_direction_tensor_py)
 
 
 def _csr_rowcombine_py(indptr, weights, a0, b0, a1, b1, a2, b2, m, out):
@@ -381,9 +385,9 @@ def warm_up() -> None:
     indptr, indices, data = np.array([0, 1]), np.zeros(1, neighbors.INDEX), np.ones(1)
     out = np.zeros((2, 1))
     dx, weights, tensor = np.zeros((2, 2)), np.ones((1, 3)), np.zeros((2, 2, 2))
-    for matvec, matvec3, absmatvec, rowsum, scale, product, moments, outer, rowcombine in zip(
+    for matvec, matvec3, absmatvec, rowsum, scale, product, moments, tensor_of, rowcombine in zip(
             _csr_matvec, _csr_matvec3, _csr_absmatvec, _csr_rowsum, _csr_scale, _product,
-            _csr_moments, _outer, _csr_rowcombine):
+            _csr_moments, _direction_tensor, _csr_rowcombine):
         scale(indptr, indices, data, data, data, data, out[0], out[1])
         for b in (None, data, 1.0):
             matvec(indptr, indices, data, b, data)
@@ -396,7 +400,7 @@ def warm_up() -> None:
             for dxk in (dx, dx.T):      # both layouts of the blocks' dx: (n, d) and (d, n).T
                 moments(indptr, data, b, dxk, 2, False)
         for dxk in (dx, dx.T):
-            outer(dx[0], dxk, tensor)         # two pairs: dx's rows
+            tensor_of(dx[0], dxk, 1.0, tensor)   # two pairs: dx's rows
 
 
 def block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, kernel: Kernel, h: float) -> Block:
