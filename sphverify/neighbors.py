@@ -13,8 +13,10 @@ Both sets are sorted once by cell (a counting sort on cells of side radius / SUB
 Eastwood 1988; Monaghan 2005 section 9), so each query scans 2 SUBCELLS + 1 contiguous runs of
 sources, in increasing sorted position. A row therefore comes out ordered by the sources' sorted
 positions, which is their original order whenever the sources already are in cell order; otherwise
-the row is put in order in a scratch row per chunk of queries (an insertion sort of packed
-(index, position) keys, no allocation per row). Queries are independent: the rows are the same
+the row is put in order in a scratch row per chunk of queries (packed (index, position) keys,
+no allocation per row: an insertion sort for a short row, whose runs are nearly merged; an
+in-place sort for a long one, where insertion would cost O(k^2) -- the continuous level's rows
+hold 1e4 Gauss nodes in quadrature-cell order). Queries are independent: the rows are the same
 bits on any number of threads. ``search`` computes each pair's geometry and kernel values in
 the same pass when asked (the fused path of ``operators.block``). scipy's cKDTree is used
 only as a check in the tests and as the baseline in the benchmark.
@@ -73,8 +75,9 @@ def _grid(x: np.ndarray, y: np.ndarray, radius: float) -> _Grid:
     """Cells of side radius / SUBCELLS covering both sets; coarser where that would give far more
     cells than points (a sparse set over a large box), which only lengthens the runs scanned."""
     dim = x.shape[1]
-    lo = np.minimum(x.min(axis=0), y.min(axis=0))
-    extent = np.maximum(x.max(axis=0), y.max(axis=0)) - lo
+    # per axis: numpy's reduction over axis 0 of an (n, d) array is ~10x slower than over a column
+    lo = np.array([min(x[:, a].min(), y[:, a].min()) for a in range(dim)])
+    extent = np.array([max(x[:, a].max(), y[:, a].max()) for a in range(dim)]) - lo
     cell = float(radius) / SUBCELLS
     budget = 4 * (len(x) + len(y)) + 64
     while np.prod(np.floor(extent / cell) + 1) > budget:

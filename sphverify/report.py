@@ -105,12 +105,17 @@ def headline(orders: pd.DataFrame) -> dict[tuple[str, str, str, str], pd.DataFra
     Each cell holds the boundary-band L-infinity order and verdict, with the interior order
     beside it (its verdict too unless consistent); on a periodic domain the interior alone.
     """
-    tables = {}
     keys = ["scene", "kernel", "path", "level"]
-    for key, g in orders[orders.norm == "linf"].groupby(keys, sort=True):
+    linf = orders[orders.norm == "linf"].dropna(subset=keys + ["treatment", "operator", "variant"])
+    rows: dict = {}        # one pass of itertuples (per group it re-slices every column)
+    for r in linf.itertuples():
+        case = rows.setdefault(tuple(getattr(r, k) for k in keys), {})
+        case.setdefault((r.treatment, r.operator, r.variant), {})[r.region] = r
+    tables = {}
+    for key in sorted(rows):
         cells = {}
-        for (treatment, op, var), c in g.groupby(["treatment", "operator", "variant"]):
-            by = {r.region: r for r in c.itertuples()}
+        for (treatment, op, var) in sorted(rows[key]):
+            by = rows[key][(treatment, op, var)]
             band, interior = by.get("band"), by.get("interior")
             text = _fmt_order(band) if band is not None else ""
             if interior is not None:
@@ -127,16 +132,20 @@ def _convergence(results: pd.DataFrame) -> str:
     evaluation) and of one evaluation alone (the median of repeats)."""
     cols = ["err_linf_band", "err_linf_interior", "err_l2_all"]
     out = []
-    for key, g in results.groupby(CASE, sort=True):
-        g = g.sort_values("abscissa", ascending=False)
-        fem = bool((g.ref_err > 0).any())
+    results = results.dropna(subset=CASE)
+    cases = results.groupby(CASE).indices       # positions; one pass of itertuples for all
+    rows = list(results.itertuples())           # (per group it re-slices every column)
+    abscissa, ref = results.abscissa.to_numpy(), results.ref_err.to_numpy()
+    for key in sorted(cases):
+        at = cases[key][np.argsort(-abscissa[cases[key]], kind="stable")]
+        fem = bool((ref[at] > 0).any())
         head = ["N", "eps", "h", "h/eps", "L∞ band", "p"] + (["ref band"] if fem else []) + [
             "L∞ interior", "p"] + (["ref int"] if fem else []) + ["L2 all", "p", "time [s]",
                                                                    "eval [s]"]
         out.append(f"#### {one_line(' · '.join(str(k) for k in key))}\n")
         out.append("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
         prev = None
-        for r in g.itertuples():
+        for r in (rows[i] for i in at):
             cells = [f"{r.n_particles}", f"{r.eps:.3g}", f"{r.h:.3g}", f"{r.h / r.eps:.3g}"]
             for c in cols:
                 v = getattr(r, c)
