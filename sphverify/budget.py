@@ -4,32 +4,38 @@ holds, against ``--max-memory``.
 A task (one scene, kernel, resolution and level) holds its pair arrays for its whole life, so its
 peak memory is, per neighbour pair (fluid and image sources together),
 
-    bytes/pair = MARGIN * max(TRANSIENT[d], BASE[d] + 8 * (coefficient arrays kept)),
+    bytes/pair = MARGIN * max(TRANSIENT[d], BASE[d] + 8 * (coefficient arrays kept + scratch)),
 
 where the coefficient arrays kept are the entries of the largest operator form (n_out x n_in: 1 for
 an interpolation, d for a gradient or divergence, d^2 for the Cleary Laplacian; a task holds one
 form's tables at a time) times the number of distinct ways the treatments close the support
 (``Treatment.closing``: plain sums, Shepard rows, mirror images, a dummy layer, wall nodes, each
 renormalised or not: each has its own assembled operators), plus two per renormalised closing (its
-rows' scaled copies of w and f). TRANSIENT is the peak of building one block (distances, kernel
-values, slopes), and MARGIN = 1.25 covers the temporaries of building and measuring a form
-(round-off level, reference error). Measured on the current code (the peak resident memory of one
-task minus the memory before it) for the finest tasks of eight 1-D and 2-D library scenes, two tasks
-of catalogue-box3d and the task of ``tests/test_hostile.py``, the peaks were 0.31-1.13 times the
-formula without MARGIN (1.13: catalogue-mps; 1.09: catalogue-1d, 14 treatments closing the support
-in 8 ways, 5 renormalised; the low end is catalogue-lshape, whose dummy layer was then bounded by
-the polygon's widened bounding box; bounded by strips along its edges and discs at its vertices, its
-tasks measure 0.33-0.55 of the formula). The lattice defect's and the corrected forms' moments, once
-per-pair temporaries that this margin and BASE covered, are compiled passes now; BASE lost the
-Shepard copies when they became their own term. Counting the closings by (ghosts, Shepard) alone, as
-before, had estimated 105 MB for catalogue-1d's 188 MB. The pairs are bounded per target by the
-support ball and by all the sources there are -- the domain, widened on every axis that has images
-(periodic copies, or mirror ghosts when a treatment uses them) by min(support, length) on each side
--- so a support wider than the domain is not counted as empty space; a ball cut by a wall without
-images counts whole, so the estimate is up to twice the peak of a 3-D truncation-only task (on the
-safe side). The hole it closes: ``h_over_eps = 3000`` with h = 0.25 on a unit interval had ~1.1e8
-pairs, under an old limit of 1.5e8 pairs that assumed ~67 bytes a pair; at 80-180 bytes a pair it
-needed 9-26 GB.
+rows' scaled copies of w and f), and scratch the most per-pair arrays a form's build holds beside
+its entries (``OperatorForm.scratch``; d unless the form says: the Bonet-Lok corrected forms once
+held their d uncorrected parts, which are products now (``operators.pairs.Product``), not stored;
+the MPS and the Espanol-Revenga family still compute with stored tables). It is charged apart from
+BASE since the products: that scratch is what moved the peak of the task in
+``tests/test_hostile.py`` from 0.70 to 0.63 of the estimate. TRANSIENT is the peak of building one
+block (distances, kernel values, slopes), and MARGIN = 1.25 covers the temporaries of building and
+measuring a form (round-off level, reference error). Measured on the current code (the peak
+resident memory of one task minus the memory before it) for a large task of ten 1-D, 2-D and 3-D
+library scenes and the task of ``tests/test_hostile.py``, the peaks were 0.46-1.18 times the
+formula without MARGIN (1.18: channel-2d; 1.16: catalogue-mps; 1.11: catalogue-1d, 14 treatments
+closing the support in 8 ways, 5 renormalised; 0.91: catalogue-box3d; the low end is
+catalogue-lshape, whose dummy layer is bounded by strips along its edges and discs at its
+vertices). Not charged: a FEM reference's own arrays, 15-40 MB, which put the smallest tasks of the
+FEM scenes above the estimate (poisson-lshape's coarsest: 52 MB against 15 MB). The lattice
+defect's and the corrected forms' moments, once per-pair temporaries that this margin and BASE
+covered, are compiled passes now; BASE lost the Shepard copies when they became their own term.
+Counting the closings by (ghosts, Shepard) alone, as before, had estimated 105 MB for
+catalogue-1d's 188 MB. The pairs are bounded per target by the support ball and by all the sources
+there are -- the domain, widened on every axis that has images (periodic copies, or mirror ghosts
+when a treatment uses them) by min(support, length) on each side -- so a support wider than the
+domain is not counted as empty space; a ball cut by a wall without images counts whole, so the
+estimate is up to twice the peak of a 3-D truncation-only task (on the safe side). The hole it
+closes: ``h_over_eps = 3000`` with h = 0.25 on a unit interval had ~1.1e8 pairs, under an old limit
+of 1.5e8 pairs that assumed ~67 bytes a pair; at 80-180 bytes a pair it needed 9-26 GB.
 
 At the continuous level the sources are the quadrature's nodes, 5^d and 3^d per cell. At either
 level a treatment whose dummy values are interpolated from the fluid (Adami's Shepard sums,
@@ -60,9 +66,10 @@ __all__ = ["Estimate", "estimates", "bytes_per_pair", "fit_workers", "parse_size
            "default_max_memory"]
 
 TRANSIENT = {1: 85.0, 2: 95.0, 3: 105.0}    # bytes per pair while a block is built
-BASE = {1: 24.0, 2: 74.0, 3: 94.0}           # pair indices, x_ij, V W, V W'/r and the
-                                             # temporaries of building one form (a renormalised
-                                             # closing's copies of w, f are counted apart)
+BASE = {1: 16.0, 2: 58.0, 3: 70.0}           # pair indices, x_ij, V W, V W'/r and the
+                                             # temporaries of measuring (a renormalised
+                                             # closing's copies of w, f and a form's scratch
+                                             # are counted apart)
 MARGIN = 1.25                                # building and measuring a form's temporaries
 DEFAULT_MAX_MEMORY = 8 * 2**30                # all the workers of a run together
 _BALL = {1: 2.0, 2: math.pi, 3: 4.0 * math.pi / 3.0}
@@ -108,9 +115,11 @@ def _entries(form: operators.OperatorForm, dim: int) -> int:
     return n_out * (dim if vector else 1)
 
 
-def bytes_per_pair(dim: int, arrays: int) -> float:
-    """Peak bytes per neighbour pair of a task that keeps ``arrays`` coefficient arrays."""
-    return MARGIN * max(TRANSIENT[dim], BASE[dim] + 8.0 * arrays)
+def bytes_per_pair(dim: int, arrays: int, scratch: int | None = None) -> float:
+    """Peak bytes per neighbour pair of a task that keeps ``arrays`` coefficient arrays and
+    whose forms' builds hold ``scratch`` more (None: d)."""
+    scratch = dim if scratch is None else scratch
+    return MARGIN * max(TRANSIENT[dim], BASE[dim] + 8.0 * (arrays + scratch))
 
 
 def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[bool]
@@ -186,7 +195,9 @@ def estimates(scene) -> list[Estimate]:
     images = [bool(p) or ghosts for p in periodic]
     arrays = (len(closings) * max(_entries(operators.OPERATORS[k], dim) for k in scene.operators)
               + 2 * len(renormalised))
-    per_pair = bytes_per_pair(dim, arrays)
+    scratch = max(dim if operators.OPERATORS[k].scratch is None else operators.OPERATORS[k].scratch
+                  for k in scene.operators)
+    per_pair = bytes_per_pair(dim, arrays, scratch)
     walled = any("wall" in t.sources for t in treatments)
     interpolated = sum(1 for t in scene.treatments if "layer" in boundary.TREATMENTS[t].sources
                        and boundary.TREATMENTS[t].values is not None)

@@ -218,7 +218,7 @@ def test_a_product_coefficient_is_numpys_product_in_every_pass():
     """A coefficient kept as its two factors (pairs.Product: the gradient's f x_ij,k, the Morris
     Laplacian's -2 f) stores to numpy's products bit for bit, for an array and for a number,
     on the threaded path; and every pass over the pairs gives, on the factors, the very numbers
-    it gives on the stored product."""
+    it gives on the stored product; numpy arithmetic on it (a form's, a plugin's) gives arrays."""
     rng = np.random.default_rng(3)
     x = rng.uniform(size=(20_000, 2))
     b = operators.block(x, x, np.full(len(x), 1 / len(x)), get_kernel("cubic"), 0.008)
@@ -230,6 +230,10 @@ def test_a_product_coefficient_is_numpys_product_in_every_pass():
     for lazy, stored in cases:
         np.testing.assert_array_equal(dense(lazy), stored)
         np.testing.assert_array_equal(np.asarray(lazy), stored)
+        for got, want in ((-lazy, -stored), (lazy * v[0], stored * v[0]),
+                          (1.0 - lazy, 1.0 - stored), (np.abs(lazy), np.abs(stored))):
+            assert isinstance(got, np.ndarray)      # arithmetic stores: a form may compute
+            np.testing.assert_array_equal(got, want)
         for twin in (lazy, stored):
             assert isinstance(b.rowsum(twin), np.ndarray)
         pairs_of = [lambda c: b.rowsum(c), lambda c: b.matvec(c, v),

@@ -156,6 +156,8 @@ class OperatorForm:
     params: tuple[str, ...] = ()   # keywords of ``build`` that ``assemble`` passes (e.g. MPS radii)
     renormalisable: bool = True    # built from the kernel (False: MPS weights; W/gamma is moot)
     by_family: bool = True         # included when a scene names the operator alone ("gradient")
+    scratch: int | None = None     # per-pair arrays its build holds beside its entries (None:
+                                   # the dimension d, a build that computes with stored tables)
 
     def scale(self, field, x: np.ndarray, exact: np.ndarray, length: float) -> float:
         """The size that relative errors divide by, taken from the field over the particles.
@@ -253,18 +255,19 @@ def _exact_divergence(field, x):
 
 
 for _form in ("standard", "difference", "symmetric", "corrected"):
+    # built from products (pairs.Product) and tables they keep: no scratch arrays
     register_operator(OperatorForm("gradient", _form, "scalar", _gradient(_form), _exact_gradient,
-                                   order=1, quantity="gradient", wall_terms=True))
+                                   order=1, quantity="gradient", wall_terms=True, scratch=0))
     register_operator(OperatorForm("divergence", _form, "vector", _divergence(_form),
                                    _exact_divergence, order=1, quantity="divergence",
-                                   wall_terms=True))
+                                   wall_terms=True, scratch=0))
 register_operator(OperatorForm("interpolation", "plain", "scalar", _interpolation,
-                               lambda field, x: field.value(x), wall_terms=True))
+                               lambda field, x: field.value(x), wall_terms=True, scratch=0))
 register_operator(OperatorForm("laplacian", "morris", "scalar", _morris,
                                lambda field, x: field.laplacian(x), order=2, quantity="laplacian",
-                               wall_terms=True))
+                               wall_terms=True, scratch=0))
 register_operator(OperatorForm("laplacian", "cleary", "vector", _cleary,
                                lambda field, x: field.laplacian(x),
                                "equals lap u only for divergence-free fields "
                                "(its limit is lap u + 2 grad div u)", order=2,
-                               quantity="laplacian"))
+                               quantity="laplacian", scratch=0))

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import types
 from numba.extending import overload
+from numpy.lib.mixins import NDArrayOperatorsMixin
 
 from .. import neighbors
 from ..jit import both, pick
@@ -31,10 +32,11 @@ from ..neighbors import Pairs
 __all__ = ["Wall", "Block", "Product", "dense", "block", "make_block", "warm_up"]
 
 @dataclass(frozen=True, eq=False)
-class Product:
+class Product(NDArrayOperatorsMixin):
     """A pair coefficient c_ij = a_ij b_ij kept as its two factors (``b`` a number: the same on
-    every pair). The passes of ``Block`` form each c_ij as they read it; ``dense`` (or numpy,
-    through ``__array__``) stores it."""
+    every pair). The passes of ``Block`` form each c_ij as they read it; ``dense`` stores it,
+    and so does any numpy arithmetic on it (``-c``, ``c * x``, ``np.abs(c)``: arrays), so a
+    form or a plugin that computes with coefficients needs to know nothing of products."""
 
     a: np.ndarray
     b: np.ndarray | float
@@ -51,6 +53,10 @@ class Product:
     def __array__(self, dtype=None, copy=None):
         out = dense(self)
         return out if dtype is None else out.astype(dtype)
+
+    def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
+        inputs = tuple(dense(v) if isinstance(v, Product) else v for v in inputs)
+        return getattr(ufunc, method)(*inputs, **kwargs)
 
 
 def dense(c: np.ndarray | Product) -> np.ndarray:
