@@ -88,7 +88,9 @@ def _one_thread():
 def _timed(fn: Callable, repeats: int, pairs: int) -> tuple[dict, object]:
     """Default threads and one thread: wall seconds, the speed-up (wall), and the rate per core
     (pairs over the one-thread run's CPU seconds, which other processes on the machine do not
-    inflate as they do its wall time)."""
+    inflate as they do its wall time). One untimed call first, so that neither thread count
+    carries a first call's set-up (see :func:`_steady_allocator` for the pages)."""
+    fn()
     t, out = _best(fn, repeats)
     with _one_thread():
         t1, c1, _ = _best(fn, repeats, cpu=True)
@@ -390,6 +392,27 @@ def _warm_up() -> float:
     return time.perf_counter() - t0
 
 
+def _steady_allocator() -> bool:
+    """Keep freed memory in this process (glibc: no mmap for large blocks, no trimming), as a
+    long-running code's steady state does; False where that cannot be set (not glibc).
+
+    By default glibc gives every large array its own mapping and returns it when freed, until
+    its dynamic threshold has grown past the array; each call until then faults in fresh pages,
+    and a threaded pass pays that most: the threaded fused block at 1e5 took 0.075-0.126 s for
+    its 2nd to 7th calls and 0.031 s after, 0.024 s from the 2nd call with the pages kept. The
+    ratios would then depend on which stage came first. The memory section runs in a child
+    process with the defaults."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_max = -1, -4
+    return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, 2**30))
+
+
 def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True) -> dict:
     """Benchmark every size in ``sizes`` (particle counts, rounded to a square lattice).
 
@@ -408,6 +431,7 @@ def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True) -> dict:
         points, or None).
     """
     sizes = [int(s) for s in sizes]
+    steady = _steady_allocator()
     warmup = _warm_up()
     result = {
         "machine": {"cpu_count": os.cpu_count(), "numba_threads": numba.get_num_threads(),
@@ -417,7 +441,7 @@ def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True) -> dict:
         "settings": {"domain": "unit square", "lattice": "cartesian", "h_over_eps": H_OVER_EPS,
                      "kernel": KERNEL, "support": "2h", "boundary": "truncation",
                      "repeats": "best of 3 below 1e6 particles, of 2 at 1e6",
-                     "parallel_work": jit.PARALLEL_WORK},
+                     "parallel_work": jit.PARALLEL_WORK, "freed_memory_kept": steady},
         "warmup_s": warmup,
         "sizes": [_size(n) for n in sizes],
     }
