@@ -31,6 +31,7 @@ from ..neighbors import Pairs
 
 __all__ = ["Wall", "Block", "Product", "dense", "block", "make_block", "warm_up"]
 
+
 @dataclass(frozen=True, eq=False)
 class Product(NDArrayOperatorsMixin):
     """A pair coefficient c_ij = a_ij b_ij kept as its two factors (``b`` a number: the same on
