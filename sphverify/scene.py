@@ -19,6 +19,7 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
     [study]           operators ("gradient": every variant, "gradient/difference": one),
                       treatments, levels = ["discrete", "continuous"]?, quadrature?,
                       two_scale?, stability? (["laplacian/morris", "divgrad/difference"]),
+                      stability_h? (the levels of the spectra and heat runs, by h; all),
                       targets? ("all", or "band": evaluated at the band particles alone),
                       heat? (a fem.ReferenceProblem heat table: exact in x and t, time, ...)
 """
@@ -80,6 +81,7 @@ class Scene:
     two_scale: bool = False   # measure the two-scale map of the band (sphverify.twoscale)
     targets: str = "all"      # "band": the operators are evaluated at the band particles alone
     stability: tuple[str, ...] = ()   # operator spectra: sphverify.stability
+    stability_h: tuple[float, ...] = ()   # the levels (by h) of the spectra and heat runs; all
     heat: dict | None = None          # a heat problem to step (fem.ReferenceProblem.to_dict())
     mps_re: tuple[float, float] = (2.1, 3.1)   # MPS radii / l0: gradient-divergence, Laplacian
     lattice: str = "cartesian"
@@ -297,6 +299,26 @@ def _stability(names: list) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _stability_h(values: list, stability: tuple[str, ...], levels) -> tuple[float, ...]:
+    """``[study] stability_h``: the levels, by their h, whose spectra and heat runs are computed
+    (none given: every level). The orders want fine levels that a spectrum or a heat run need
+    not pay for."""
+    if values and not stability:
+        fail("study.stability_h", "names the levels of the spectra: name one in study.stability")
+    hs = [lv.h for lv in levels]
+    out = []
+    for i, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            fail(f"study.stability_h[{i}]", f"expected a number, got {one_line(repr(v), 40)}")
+        match = [h for h in hs if math.isclose(h, v, rel_tol=1e-9)]
+        if not match:
+            fail(f"study.stability_h[{i}]",
+                 f"{v:g} is not an h of the scene (h = {', '.join(f'{h:g}' for h in hs)})")
+        out.append(match[0])
+    _distinct(out, "study.stability_h")
+    return tuple(out)
+
+
 def _heat(table: dict | None, stability: tuple[str, ...], domain: dict, dim: int,
           boundary_kind: str) -> dict | None:
     """``[study] heat``: the heat problem the scene's Laplacians step in time (sphverify.heat)."""
@@ -497,7 +519,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     _check_resolved(domain, levels, lattice, lo, hi)
     study = data["study"]
     check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
-                       "stability", "heat", "targets"}, "study")
+                       "stability", "stability_h", "heat", "targets"}, "study")
     formulations = get(study, "levels", list, "study", ["discrete"])
     for i, lv in enumerate(formulations):
         if lv not in ("discrete", "continuous"):
@@ -556,6 +578,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     stability = _stability(get(study, "stability", list, "study", []))
     heat = _heat(get(study, "heat", dict, "study", None), stability, domain, dim,
                  fld["boundary"])
+    stability_h = _stability_h(get(study, "stability_h", list, "study", []), stability, levels)
     if targets == "band" and (stability or heat):
         fail("study.targets", "the spectra and the heat runs need the operators at every "
                                "particle: targets = \"band\" leaves the interior out")
@@ -563,7 +586,8 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(formulations),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
-                 two_scale=two_scale, stability=stability, heat=heat, mps_re=mps_re,
+                 two_scale=two_scale, stability=stability, stability_h=stability_h,
+                 heat=heat, mps_re=mps_re,
                  targets=targets,
                  description=get(data, "description", str, "", ""),
                  source=_portable(data, domain))

@@ -279,11 +279,13 @@ def spectrum_row(setup: study.Setup, h: float, treatment: str, target: str, neum
 
 
 def tasks(scene) -> list[dict]:
-    """One stability task per kernel and resolution of a scene that asks for any."""
+    """One stability task per kernel and resolution of a scene that asks for any (the levels of
+    ``[study] stability_h`` alone when it names some)."""
     if not scene.stability:
         return []
     return [{"scene": scene.to_dict(), "kernel": k, "resolution": i}
-            for k in scene.kernels for i in range(len(scene.levels))]
+            for k in scene.kernels for i, lv in enumerate(scene.levels)
+            if not scene.stability_h or lv.h in scene.stability_h]
 
 
 def _extent(domain) -> float:

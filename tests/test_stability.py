@@ -170,6 +170,31 @@ def test_stability_csv_and_the_report_section(make_scene_dict, tmp_path):
     assert "## Stability" in text and "### Spectra" in text and "### Heat runs" not in text
 
 
+def test_stability_h_limits_the_spectra_to_its_levels(make_scene_dict):
+    """``[study] stability_h`` names the levels whose spectra are computed: the coarse one
+    here, and the operators still run on every level."""
+    scene = sv.scene_from_dict(make_scene_dict(
+        study={"operators": ["laplacian/morris"], "treatments": ["truncation"],
+               "stability": ["laplacian/morris"], "stability_h": [0.1]}))
+    result = sv.run(scene)
+    assert sorted(set(result.stability.h)) == [0.1]
+    assert sorted(set(result.results.h)) == [0.05, 0.1]
+
+
+@pytest.mark.parametrize("study, message", [
+    ({"stability": ["laplacian/morris"], "stability_h": [0.07]},
+     r"study.stability_h\[0\]: 0.07 is not an h of the scene \(h = 0.1, 0.05\)"),
+    ({"stability": ["laplacian/morris"], "stability_h": ["0.1"]},
+     r"study.stability_h\[0\]: expected a number"),
+    ({"stability": ["laplacian/morris"], "stability_h": [0.1, 0.1]},
+     r"study.stability_h\[1\]: .* is given twice"),
+    ({"stability_h": [0.1]}, r"study.stability_h: names the levels of the spectra"),
+])
+def test_bad_stability_h_is_a_one_line_error(make_scene_dict, study, message):
+    with pytest.raises(SceneError, match=message):
+        sv.scene_from_dict(make_scene_dict(study=study))
+
+
 @pytest.mark.parametrize("value, message", [
     (["gradient/standard"], r"study.stability\[0\]: 'gradient/standard' is no stability"),
     (["laplacian/nope"], r"study.stability\[0\]: unknown operator 'laplacian/nope'"),
