@@ -413,8 +413,13 @@ def _steady_allocator() -> bool:
     return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, 2**30))
 
 
-def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True) -> dict:
+def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True,
+        keep_freed_memory: bool = False) -> dict:
     """Benchmark every size in ``sizes`` (particle counts, rounded to a square lattice).
+
+    ``keep_freed_memory``: :func:`_steady_allocator` first. It changes the allocator for the
+    rest of the process, so only a process that ends with the bench asks for it (the
+    ``bench`` command does; a test or a notebook calling this keeps its allocator).
 
     Returns
     -------
@@ -431,7 +436,7 @@ def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True) -> dict:
         points, or None).
     """
     sizes = [int(s) for s in sizes]
-    steady = _steady_allocator()
+    steady = _steady_allocator() if keep_freed_memory else False
     warmup = _warm_up()
     result = {
         "machine": {"cpu_count": os.cpu_count(), "numba_threads": numba.get_num_threads(),

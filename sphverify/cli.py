@@ -277,7 +277,7 @@ def _bench(json_path: str | None, sizes: str, out: str) -> int:
         values = [int(float(s)) for s in sizes.split(",")]
     except ValueError:
         raise UsageError(f"--sizes: expected numbers like 1e4,1e5, got '{sizes}'") from None
-    result = bench.run(values)
+    result = bench.run(values, keep_freed_memory=True)   # this process ends with it
     text = bench.markdown(result)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(text)
