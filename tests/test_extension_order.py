@@ -29,7 +29,8 @@ def _jump_order(scene: dict, treatment: str) -> float:
     dev, scale = [], []
     for level in sc.levels:
         s = study.prepare(sc, "wendland-c4", level.h, level.eps)
-        d, _, u = smoothness.deviation(s, t, boundary.value_maps(t, s, field, conditions), field)
+        d, _, u, _ = smoothness.deviation(s, t, boundary.value_maps(t, s, field, conditions),
+                                          field)
         dev.append(d)
         scale.append(u)
     return smoothness.jump_order([lv.h for lv in sc.levels], dev, scale)[0]
@@ -189,9 +190,51 @@ def test_a_vector_extension_is_split_along_the_normal(make_scene_dict, kind, m_n
         s = study.prepare(sc, "wendland-c4", level.h, level.eps)
         maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
         rows.append(smoothness.deviation(s, t, maps, field))
-    dev, dev_t, scale = np.array(rows).T
+    dev, dev_t, scale, _ = np.array(rows).T
     form = operators.get_operator("divergence", "standard")
     got_n, got_t, predicted = smoothness.predict(t, form, [lv.h for lv in sc.levels], dev,
                                                  dev_t, scale)
     assert abs(got_n - m_n) < 0.1 and abs(got_t - m_t) < 0.1, (got_n, got_t)
     assert predicted["linf"][0] == 1 and predicted["l2"][0] == 1.5
+
+
+def _deviations(scene: dict, treatment: str, kernel: str = "wendland-c4"):
+    """(h, max |D|, scale, weighted-mean |D|) of ``treatment`` over the levels of ``scene``."""
+    sc = scene_from_dict(scene)
+    field = study.fields(sc)["scalar"]
+    t = boundary.get_treatment(treatment)
+    rows = []
+    for level in sc.levels:
+        s = study.prepare(sc, kernel, level.h, level.eps)
+        maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
+        d, _, u, mean = smoothness.deviation(s, t, maps, field)
+        rows.append((level.h, d, u, mean))
+    return np.array(rows).T
+
+
+@pytest.mark.parametrize("domain, u, m_mean", [
+    ({"kind": "rectangle", "bounds": [[0.0, 1.0], [0.0, 1.0]], "periodic": [True, False]},
+     "sin(2*pi*x + 0.3) + exp(0.7*y)", 2),
+    ({"kind": "lshape", "bounds": None}, "exp(0.3*x + 0.2*y) + sin(1.8*x - 1.2*y + 0.3)", 1),
+])
+def test_takedas_tangential_offset_cancels_in_a_radial_weight_only_on_a_smooth_wall(
+        make_scene_dict, domain, u, m_mean):
+    """§4.22: Takeda's chord misses the offset t u_t along the wall, so max |D| = O(h) (m* = 1)
+    wherever the trace varies. On a flat wall the sources are symmetric about each target's
+    normal and the kernel-weighted mean of D is O(h^2): interpolation and Morris are predicted
+    O(h^2) and O(1), the gradient (which sees t u_t) O(1). At the L-shape's corners the mean
+    stays O(h): interpolation O(h), Morris O(1/h)."""
+    scene = make_scene_dict(2, domain=domain, field={"u": u},
+                            discretization={"kernels": ["wendland-c4"], "h": [0.2, 0.1, 0.05],
+                                            "h_over_eps": 4.0},
+                            study={"treatments": ["takeda"]})
+    h, dev, scale, mean = _deviations(scene, "takeda")
+    assert abs(smoothness.jump_order(h, dev, scale)[0] - 1) < 0.2
+    assert abs(smoothness.jump_order(h, mean, scale)[0] - m_mean) < 0.2
+    t = boundary.get_treatment("takeda")
+    predicted = {(o, v): smoothness.predict(t, operators.get_operator(o, v), h, dev,
+                                            np.full(3, np.nan), scale, mean)[2]["linf"][0]
+                 for o, v in [("interpolation", "plain"), ("laplacian", "morris"),
+                              ("gradient", "standard")]}
+    assert predicted == {("interpolation", "plain"): m_mean, ("laplacian", "morris"): m_mean - 2,
+                         ("gradient", "standard"): 0}

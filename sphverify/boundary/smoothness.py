@@ -15,6 +15,15 @@ so m* is the slope of ln max |D| against ln h over the levels (:func:`jump_order
 band order of an operator of differential order k is min(m* - k, 2) with the adjustments of
 §4.3 (:func:`band_order`). A vector field is split at each source into the normal component
 and the tangential ones (the divergence takes min(m*(v_n) - 1, m*(v_t)), §4.9).
+
+An operator whose pair weight depends on the distance alone (``OperatorForm.radial``:
+interpolation, Morris, their MPS twins) sums D over a target's sources with that weight, so a
+part of D odd in the offset along the wall cancels where the sources are symmetric about the
+target's normal (a flat or curved wall) and survives where they are not (a corner): Takeda's
+chord misses the tangential offset t u_t, a value jump O(h), which only the gradient sees on a
+smooth wall (§4.17, §4.22). For these operators m* is read off the weighted means
+max_i |sum_g w_ig D_ig| / sum_g w_ig instead, with the two weights V W and V |W'|/r, whichever
+cancels less.
 """
 
 from __future__ import annotations
@@ -78,10 +87,12 @@ def _pair_values(vmap, u_src: np.ndarray, u_own: np.ndarray, rows: np.ndarray,
             + p.gamma[keep])
 
 
-def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
+def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float]:
     """(max |D| of the scalar field or of the normal component, max |D| of the tangential
-    components (nan for a scalar), the field's scale max |u| over the fluid) over the pairs of
-    a band target and a source beyond the walls; nan when there is no such pair.
+    components (nan for a scalar), the field's scale max |u| over the fluid, the largest
+    weighted mean of the scalar or normal D over a band target's sources (module docstring))
+    over the pairs of a band target and a source beyond the walls; nan when there is no such
+    pair.
     A vector field is split along the normal at the sources beyond a single wall only: beyond
     an edge or a corner there is no one normal, and the composed extension carries there the
     first jumps of its walls (docs/theory.md §4.12).
@@ -92,9 +103,10 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
     scale = float(np.max(np.linalg.norm(u_src, axis=1)))
     parts = _outside(ctx, treatment)
     if not parts:
-        return math.nan, math.nan, scale
+        return math.nan, math.nan, scale, math.nan
     vector = field.n_components > 1
     dev_n, dev_t, seen = 0.0, 0.0 if vector else math.nan, False
+    sums = np.zeros((4, len(ctx.x)))          # sum w D, sum w, sum |f| D, sum |f| per target
     for blk, mask, normal, single, k in parts:
         rows, cols = blk.pairs.rows, blk.pairs.indices
         keep = mask[cols] & ctx.band[rows] & (single[cols] if vector else True)
@@ -106,14 +118,21 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float]:
         at = np.zeros(len(mask), np.int64)
         at[beyond] = np.arange(len(beyond))
         e = vals - field.value(blk.y[beyond])[at[cols[keep]]]
-        if not vector:
-            dev_n = max(dev_n, float(np.abs(e).max()))
-            continue
-        n = normal[cols[keep]]
-        en = np.einsum("ic,ic->i", e, n)
+        if vector:
+            n = normal[cols[keep]]
+            en = np.einsum("ic,ic->i", e, n)
+            dev_t = max(dev_t, float(np.linalg.norm(e - en[:, None] * n, axis=1).max()))
+        else:
+            en = e[:, 0]
         dev_n = max(dev_n, float(np.abs(en).max()))
-        dev_t = max(dev_t, float(np.linalg.norm(e - en[:, None] * n, axis=1).max()))
-    return (dev_n, dev_t, scale) if seen else (math.nan, math.nan, scale)
+        for j, weight in enumerate((blk.w[keep], np.abs(blk.f[keep]))):
+            sums[2 * j] += np.bincount(rows[keep], weight * en, len(ctx.x))
+            sums[2 * j + 1] += np.bincount(rows[keep], weight, len(ctx.x))
+    if not seen:
+        return math.nan, math.nan, scale, math.nan
+    means = [np.abs(sums[2 * j][sums[2 * j + 1] > 0] / sums[2 * j + 1][sums[2 * j + 1] > 0])
+             for j in (0, 1)]
+    return dev_n, dev_t, scale, float(max(m.max(initial=0.0) for m in means))
 
 
 def jump_order(h, dev, scale, window: int = 3) -> tuple[float, str]:
@@ -148,9 +167,11 @@ def _settled(m: float) -> float:
     return float(r) if abs(m - r) <= SETTLED else math.nan
 
 
-def band_order(m: float, m_t: float, treatment, form, norm: str = "linf") -> tuple[float, str]:
+def band_order(m: float, m_t: float, treatment, form, norm: str = "linf",
+               m_mean: float = math.nan) -> tuple[float, str]:
     """(predicted band order, note) of ``form`` under ``treatment`` from the jump orders m*
-    (m_t: the tangential components' for a vector field, else nan), docs/theory.md §4.3:
+    (m_t: the tangential components' for a vector field, else nan; m_mean: the weighted
+    means', which a radial form (``form.radial``) takes where it is known), docs/theory.md §4.3:
 
       min(m* - k, 2) with k = form.order; the divergence min(m*(v_n) - 1, m*(v_t), 2) (§4.9);
       another operator on a vector field min(m*(v_n), m*(v_t)) - k; every gradient form alike,
@@ -169,6 +190,9 @@ def band_order(m: float, m_t: float, treatment, form, norm: str = "linf") -> tup
                           "where the leading error is -(1 - gamma) x exact (§4.3, adj. 2), "
                           "not computed")
     vector = form.acts_on == "vector"
+    radial = form.radial and not vector and not math.isnan(m_mean)
+    if radial:
+        m_max, m = m, m_mean
     mn, mt = _settled(m), _settled(m_t) if vector else math.inf
     if math.isnan(mn) or math.isnan(mt):
         what = f"m* = {m:.2f}" + (f", m*(v_t) = {m_t:.2f}" if vector else "")
@@ -183,22 +207,27 @@ def band_order(m: float, m_t: float, treatment, form, norm: str = "linf") -> tup
     p = float(min(p, INTERIOR_ORDER))
     shown = "inf" if math.isinf(mn) else f"{mn:.0f}"
     note = f"m* = {shown}" + (f", m*(v_t) = {mt:g}" if vector else "") + f": {rule}"
+    if radial:
+        note = f"{note} (m* of the weighted means, radial weight; of max |D|: {m_max:.2f})"
     if norm == "l2":
         return p + 0.5, note + " + 1/2 (L2 over the band)"
     return p, note
 
 
-def predict(treatment, form, h, dev, dev_t, scale) -> tuple[float, float, dict]:
+def predict(treatment, form, h, dev, dev_t, scale, dev_mean=None) -> tuple[float, float, dict]:
     """(m*, m*(v_t), {norm: (predicted band order, note)}) of one case from its levels'
-    deviations (``deviation``): :func:`jump_order` then :func:`band_order` for the band's
-    L-infinity and L2 norms. m*(v_t) is nan for a scalar field."""
+    deviations (``deviation``; ``dev_mean`` the weighted means, None where the results lack
+    them): :func:`jump_order` then :func:`band_order` for the band's L-infinity and L2 norms.
+    m*(v_t) is nan for a scalar field."""
     m, how = jump_order(h, dev, scale)
-    m_t = math.nan
+    m_t = m_mean = math.nan
     if form.acts_on == "vector":
         m_t, how_t = jump_order(h, dev_t, scale)
         how = f"{how}; v_t: {how_t}"
+    elif form.radial and dev_mean is not None:
+        m_mean = jump_order(h, dev_mean, scale)[0]
     out = {}
     for norm in ("linf", "l2"):
-        p, note = band_order(m, m_t, treatment, form, norm)
+        p, note = band_order(m, m_t, treatment, form, norm, m_mean)
         out[norm] = (p, note if np.isfinite(p) or not treatment.ghosts else f"{note} ({how})")
     return m, m_t, out

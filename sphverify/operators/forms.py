@@ -158,6 +158,8 @@ class OperatorForm:
     by_family: bool = True         # included when a scene names the operator alone ("gradient")
     scratch: int | None = None     # per-pair arrays its build holds beside its entries (None:
                                    # the dimension d, a build that computes with stored tables)
+    radial: bool = False           # its pair weight depends on r alone (interpolation, Morris):
+                                   # a deviation odd along the wall cancels in it (smoothness)
 
     def scale(self, field, x: np.ndarray, exact: np.ndarray, length: float) -> float:
         """The size that relative errors divide by, taken from the field over the particles.
@@ -262,10 +264,11 @@ for _form in ("standard", "difference", "symmetric", "corrected"):
                                    _exact_divergence, order=1, quantity="divergence",
                                    wall_terms=True, scratch=0))
 register_operator(OperatorForm("interpolation", "plain", "scalar", _interpolation,
-                               lambda field, x: field.value(x), wall_terms=True, scratch=0))
+                               lambda field, x: field.value(x), wall_terms=True, scratch=0,
+                               radial=True))
 register_operator(OperatorForm("laplacian", "morris", "scalar", _morris,
                                lambda field, x: field.laplacian(x), order=2, quantity="laplacian",
-                               wall_terms=True, scratch=0))
+                               wall_terms=True, scratch=0, radial=True))
 register_operator(OperatorForm("laplacian", "cleary", "vector", _cleary,
                                lambda field, x: field.laplacian(x),
                                "equals lap u only for divergence-free fields "

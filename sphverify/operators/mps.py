@@ -173,7 +173,7 @@ def _laplacian(blocks, dim, x_t, spacing, mps_re):
 _MPS = {"params": ("spacing", "mps_re"), "renormalisable": False, "by_family": False}
 register_operator(OperatorForm("interpolation", "mps", "scalar", _interpolation,
                                lambda field, x: field.value(x), "MPS number-density average",
-                               **_MPS))
+                               radial=True, **_MPS))
 register_operator(OperatorForm("gradient", "mps", "scalar", _gradient, _exact_gradient,
                                "MPS, consistent p_i", order=1, quantity="gradient", **_MPS))
 register_operator(OperatorForm("gradient", "mps-min", "scalar", _gradient_min, _exact_gradient,
@@ -184,4 +184,4 @@ register_operator(OperatorForm("divergence", "mps", "vector", _divergence, _exac
                                "MPS", order=1, quantity="divergence", **_MPS))
 register_operator(OperatorForm("laplacian", "mps", "scalar", _laplacian,
                                lambda field, x: field.laplacian(x), "MPS", order=2,
-                               quantity="laplacian", **_MPS))
+                               quantity="laplacian", radial=True, **_MPS))
