@@ -338,24 +338,28 @@ def _parser() -> _Parser:
     parser.add_argument("--suite", default="default",
                         help="the suite of the scene library to run: default, hard, full")
     parser.set_defaults(vtu=False)
-    for p in (p_run, parser):
-        p.add_argument("--executor", default="processes", choices=executors.KINDS,
+    for p in (parser, p_run):
+        # the run options are accepted before and after "run"; the subcommand's copies set
+        # nothing unless given, so they do not undo the same option given before it
+        unset = {"default": argparse.SUPPRESS} if p is p_run else {}
+        p.add_argument("--executor", choices=executors.KINDS,
+                       **(unset or {"default": "processes"}),
                        help="processes (default): one worker per core; serial: in this "
                             "process; dask: the workers of a Dask cluster (--scheduler)")
-        p.add_argument("--scheduler", metavar="ADDRESS",
+        p.add_argument("--scheduler", metavar="ADDRESS", **unset,
                        help="the Dask scheduler's address (tcp://host:8786), with --executor dask")
-        p.add_argument("--no-cache", action="store_true",
+        p.add_argument("--no-cache", action="store_true", **unset,
                        help="compute every task, keep nothing (default: finished tasks are kept "
                             "in the cache folder and reused, so a killed sweep resumes)")
-        p.add_argument("--quiet", action="store_true", help="no progress bar")
-        p.add_argument("--tables", action="store_true",
+        p.add_argument("--quiet", action="store_true", **unset, help="no progress bar")
+        p.add_argument("--tables", action="store_true", **unset,
                        help="print the headline tables as well as the summary")
-        p.add_argument("--no-figures", action="store_true")
-        p.add_argument("--max-memory", type=_memory, metavar="SIZE",
+        p.add_argument("--no-figures", action="store_true", **unset)
+        p.add_argument("--max-memory", type=_memory, metavar="SIZE", **unset,
                        help="most memory the run may hold, all workers together (e.g. 16G; "
                             "default 8G, or 3/4 of a smaller machine's): a task that needs more "
                             "is refused before anything runs")
-        p.add_argument("--max-dofs", type=_count, metavar="N",
+        p.add_argument("--max-dofs", type=_count, metavar="N", **unset,
                        help="raise the ceiling on a reference's unknowns (max_dofs above 2e7 "
                             "is refused without it); it reaches the workers")
     p_gate = sub.add_parser("gate", help="check orders against expectations")

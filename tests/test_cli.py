@@ -207,3 +207,22 @@ def test_max_dofs_reaches_the_reference_guard(tmp_path, capsys, monkeypatch):
     assert main(["run", scene, *out, "--max-dofs", "abc"]) == 2
     assert "--max-dofs" in capsys.readouterr().err
     assert main(["run", scene, *out, "--max-dofs", "6e7"]) == 0
+
+
+def test_a_run_option_before_run_is_not_undone_by_the_subcommand(tmp_path, capsys, monkeypatch):
+    """`python -m sphverify --no-cache run X` once ran from the cache, and `--executor serial`
+    before `run` ran in processes: the subcommand's own copy of each run option reset it to its
+    default. Both placements now mean the same."""
+    from sphverify.cli import _parser
+
+    monkeypatch.setenv("SPHVERIFY_CACHE", str(tmp_path / "cache"))
+    scene = _write(tmp_path, GOOD)
+    rest = ["--out", str(tmp_path / "out"), "--quiet", "--no-figures"]
+    for argv, cached in ((["run", scene], False), (["--no-cache", "run", scene], False),
+                         (["run", scene, "--no-cache"], False), (["run", scene], True)):
+        assert main([*argv, *rest]) == 0
+        assert ("from the cache" in capsys.readouterr().out) == cached, argv
+    for argv in (["--executor", "serial", "--max-memory", "2G", "run", scene],
+                 ["run", scene, "--executor", "serial", "--max-memory", "2G"]):
+        args = _parser().parse_args(argv)
+        assert (args.executor, args.max_memory) == ("serial", 2 * 1024**3), argv
