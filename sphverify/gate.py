@@ -300,7 +300,8 @@ def coverage(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> 
 def expected_cases(scenes) -> pd.DataFrame:
     """Every case the scenes define: scene x kernel x level x operator x treatment x region x
     norm (no band on a domain without walls, no interior where no level has a particle one
-    support radius from every wall: study.has_interior), as a frame of :data:`CASE_KEYS`."""
+    support radius from every wall: study.has_interior, the band alone where the scene
+    evaluates at the band's particles: ``targets = "band"``), as a frame of :data:`CASE_KEYS`."""
     from .geometry import make_domain
     from .study import has_interior
 
@@ -311,6 +312,8 @@ def expected_cases(scenes) -> pd.DataFrame:
             regions = ("band", "interior", "all") if walls else ("interior", "all")
             if walls and not has_interior(sc, k):
                 regions = ("band", "all")
+            if walls and sc.targets == "band":
+                regions = ("band",)
             for lv in sc.formulations:
                 for op, var in sc.operators:
                     for t in sc.treatments:

@@ -176,3 +176,17 @@ def test_a_domain_without_an_interior_expects_no_interior_rows():
     assert study.has_interior(square, "wendland-c4")
     assert set(expected_cases([thin]).region) == {"band", "all"}
     assert set(expected_cases([square]).region) == {"band", "interior", "all"}
+
+
+def test_a_scene_evaluated_at_the_band_alone_expects_band_rows_only():
+    """catalogue-lshape-continuous (targets = "band") has band rows only: completeness once
+    reported each of its interior and all rows missing (192 shortfalls under --suite full)."""
+    from sphverify import library
+    from sphverify.gate import expected_cases
+    from sphverify.scene import load_scene
+
+    band = load_scene(library.scene_file("catalogue-lshape-continuous"))
+    whole = load_scene(library.scene_file("catalogue-annulus-continuous"))
+    assert band.targets == "band" and whole.targets == "all"
+    assert set(expected_cases([band]).region) == {"band"}
+    assert set(expected_cases([whole]).region) == {"band", "interior", "all"}
