@@ -310,9 +310,9 @@ def _command(args) -> int:
     if getattr(args, "max_dofs", None):      # read by the FEM guard, here and in the workers
         os.environ["SPHVERIFY_MAX_DOFS"] = str(args.max_dofs)
     if args.command is None:
-        return _run(library.suite(args.suite), "reports", args)
+        return _run(library.suite(args.suite), args.out or "reports", args)
     if args.command == "run":
-        return _run(args.scenes, args.out, args)
+        return _run(args.scenes, args.out or "out", args)
     if args.command == "cache":
         return _cache(args.clear)
     if args.command == "gate":
@@ -332,7 +332,9 @@ def _parser() -> _Parser:
     sub = parser.add_subparsers(dest="command")
     p_run = sub.add_parser("run", help="run scene files and write a report")
     p_run.add_argument("scenes", nargs="+")
-    p_run.add_argument("--out", default="out")
+    p_run.add_argument("--out", default=argparse.SUPPRESS,
+                       help="the report's folder (default: out)")
+    parser.add_argument("--out", help="the report's folder (default: reports; after run: out)")
     p_run.add_argument("--vtu", action="store_true",
                        help="also write DIR/vtu/*.vtu: particles with operator values and errors")
     parser.add_argument("--suite", default="default",

@@ -226,3 +226,20 @@ def test_a_run_option_before_run_is_not_undone_by_the_subcommand(tmp_path, capsy
                  ["run", scene, "--executor", "serial", "--max-memory", "2G"]):
         args = _parser().parse_args(argv)
         assert (args.executor, args.max_memory) == ("serial", 2 * 1024**3), argv
+
+
+def test_the_suite_takes_an_output_folder(tmp_path, capsys, monkeypatch):
+    """`python -m sphverify --suite full --out DIR` once failed with "invalid choice: 'DIR'":
+    --out belonged to `run` alone. The suite now writes into DIR (by default reports/), and
+    `run` by default into out/."""
+    from sphverify import library
+    from sphverify.cli import _parser
+
+    parse = _parser().parse_args
+    assert parse(["run", "x"]).out is None and parse(["--out", "F", "run", "x"]).out == "F"
+    monkeypatch.setenv("SPHVERIFY_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(library, "suite", lambda name="default": [_write(tmp_path, GOOD)])
+    out = tmp_path / "suite-out"
+    assert main(["--suite", "full", "--out", str(out), "--quiet", "--no-figures"]) == 0
+    assert (out / "report.md").exists() and (out / "results.csv").exists()
+    capsys.readouterr()
