@@ -476,7 +476,7 @@ def _extension_prediction(key: tuple, ok: pd.DataFrame) -> tuple[float, float, d
     except KeyError:
         return np.nan, np.nan, {}
     return smoothness.predict(treatment, form, ok["h"], ok["ext_dev"], ok["ext_dev_t"],
-                              ok["ext_scale"], ok.get("ext_dev_mean"))
+                              ok["ext_scale"], ok.get("ext_dev_mean"), ok.get("ext_dev_mean_t"))
 
 
 def _companion(ok: pd.DataFrame, col: str, extra: pd.DataFrame | None,

@@ -15,7 +15,7 @@ import tomllib
 
 from sphverify import boundary, gate, library, operators, report, study
 from sphverify.boundary import mirror, smoothness
-from sphverify.scene import scene_from_dict
+from sphverify.scene import load_scene, scene_from_dict
 
 H = [0.02, 0.01, 0.005]
 
@@ -29,8 +29,8 @@ def _jump_order(scene: dict, treatment: str) -> float:
     dev, scale = [], []
     for level in sc.levels:
         s = study.prepare(sc, "wendland-c4", level.h, level.eps)
-        d, _, u, _ = smoothness.deviation(s, t, boundary.value_maps(t, s, field, conditions),
-                                          field)
+        d, _, u, _, _ = smoothness.deviation(s, t, boundary.value_maps(t, s, field, conditions),
+                                             field)
         dev.append(d)
         scale.append(u)
     return smoothness.jump_order([lv.h for lv in sc.levels], dev, scale)[0]
@@ -190,7 +190,7 @@ def test_a_vector_extension_is_split_along_the_normal(make_scene_dict, kind, m_n
         s = study.prepare(sc, "wendland-c4", level.h, level.eps)
         maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
         rows.append(smoothness.deviation(s, t, maps, field))
-    dev, dev_t, scale, _ = np.array(rows).T
+    dev, dev_t, scale, _, _ = np.array(rows).T
     form = operators.get_operator("divergence", "standard")
     got_n, got_t, predicted = smoothness.predict(t, form, [lv.h for lv in sc.levels], dev,
                                                  dev_t, scale)
@@ -207,7 +207,7 @@ def _deviations(scene: dict, treatment: str, kernel: str = "wendland-c4"):
     for level in sc.levels:
         s = study.prepare(sc, kernel, level.h, level.eps)
         maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
-        d, _, u, mean = smoothness.deviation(s, t, maps, field)
+        d, _, u, mean, _ = smoothness.deviation(s, t, maps, field)
         rows.append((level.h, d, u, mean))
     return np.array(rows).T
 
@@ -238,3 +238,29 @@ def test_takedas_tangential_offset_cancels_in_a_radial_weight_only_on_a_smooth_w
                               ("gradient", "standard")]}
     assert predicted == {("interpolation", "plain"): m_mean, ("laplacian", "morris"): m_mean - 2,
                          ("gradient", "standard"): 0}
+
+
+@pytest.mark.parametrize("treatment, m_t, predicted", [
+    ("ghost-condition", 2, 1), ("marrone2011", 2, 1), ("takeda", 1, 0)])
+def test_an_odd_tangential_deviation_costs_the_divergence_an_order(treatment, m_t, predicted):
+    """§4.16, §4.17 on catalogue-2d-vector (no-slip, the wall's velocity varying along it):
+    Takeda's chord misses t d_x u in the tangential component, max |D(v_t)| = O(h) but its
+    weighted means O(h^2); the divergence's tangential derivative sees the odd part, so the
+    prediction is m*(v_t) - 1 = 0 (observed: inconsistent). The mirror rules' tangential
+    deviations are even (their means of the same order) and keep min(m*(v_n) - 1, m*(v_t)) = 1."""
+    sc = load_scene(library.scene_file("catalogue-2d-vector"))
+    field = study.fields(sc)["vector"]
+    t = boundary.get_treatment(treatment)
+    rows = []
+    for level in sc.levels:
+        s = study.prepare(sc, "wendland-c4", level.h, level.eps)
+        maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
+        rows.append(smoothness.deviation(s, t, maps, field))
+    dev, dev_t, scale, mean, mean_t = np.array(rows).T
+    h = [lv.h for lv in sc.levels]
+    assert abs(smoothness.jump_order(h, dev_t, scale)[0] - m_t) < 0.2
+    assert abs(smoothness.jump_order(h, mean_t, scale)[0] - 2) < 0.2
+    for variant in ("difference", "corrected"):
+        form = operators.get_operator("divergence", variant)
+        got = smoothness.predict(t, form, h, dev, dev_t, scale, mean, mean_t)[2]["linf"][0]
+        assert got == predicted

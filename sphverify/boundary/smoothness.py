@@ -87,12 +87,22 @@ def _pair_values(vmap, u_src: np.ndarray, u_own: np.ndarray, rows: np.ndarray,
             + p.gamma[keep])
 
 
-def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float]:
+def _largest_mean(num: np.ndarray, den: np.ndarray) -> float:
+    """max over the targets with sources of |num_i| / den_i (num: (2, n, c) per weight)."""
+    out = 0.0
+    for s, w in zip(num, den):
+        has = w > 0
+        if has.any():
+            out = max(out, float(np.linalg.norm(s[has] / w[has, None], axis=1).max()))
+    return out
+
+
+def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float, float]:
     """(max |D| of the scalar field or of the normal component, max |D| of the tangential
     components (nan for a scalar), the field's scale max |u| over the fluid, the largest
-    weighted mean of the scalar or normal D over a band target's sources (module docstring))
-    over the pairs of a band target and a source beyond the walls; nan when there is no such
-    pair.
+    weighted mean of the scalar or normal D over a band target's sources (module docstring),
+    the same of the tangential D (nan for a scalar)) over the pairs of a band target and a
+    source beyond the walls; nan when there is no such pair.
     A vector field is split along the normal at the sources beyond a single wall only: beyond
     an edge or a corner there is no one normal, and the composed extension carries there the
     first jumps of its walls (docs/theory.md §4.12).
@@ -102,11 +112,14 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float]:
     u_src, u_own = field.value(ctx.y), field.value(ctx.x)
     scale = float(np.max(np.linalg.norm(u_src, axis=1)))
     parts = _outside(ctx, treatment)
-    if not parts:
-        return math.nan, math.nan, scale, math.nan
     vector = field.n_components > 1
+    none = (math.nan, math.nan, scale, math.nan, math.nan)
+    if not parts:
+        return none
     dev_n, dev_t, seen = 0.0, 0.0 if vector else math.nan, False
-    sums = np.zeros((4, len(ctx.x)))          # sum w D, sum w, sum |f| D, sum |f| per target
+    n, c = len(ctx.x), field.n_components
+    num_n, num_t = np.zeros((2, n, 1)), np.zeros((2, n, c))     # sum w D per weight, target
+    den = np.zeros((2, n))                                       # sum w (V W, then V |W'|/r)
     for blk, mask, normal, single, k in parts:
         rows, cols = blk.pairs.rows, blk.pairs.indices
         keep = mask[cols] & ctx.band[rows] & (single[cols] if vector else True)
@@ -118,21 +131,24 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float]:
         at = np.zeros(len(mask), np.int64)
         at[beyond] = np.arange(len(beyond))
         e = vals - field.value(blk.y[beyond])[at[cols[keep]]]
+        et = None
         if vector:
-            n = normal[cols[keep]]
-            en = np.einsum("ic,ic->i", e, n)
-            dev_t = max(dev_t, float(np.linalg.norm(e - en[:, None] * n, axis=1).max()))
+            nrm = normal[cols[keep]]
+            en = np.einsum("ic,ic->i", e, nrm)
+            et = e - en[:, None] * nrm
+            dev_t = max(dev_t, float(np.linalg.norm(et, axis=1).max()))
         else:
             en = e[:, 0]
         dev_n = max(dev_n, float(np.abs(en).max()))
         for j, weight in enumerate((blk.w[keep], np.abs(blk.f[keep]))):
-            sums[2 * j] += np.bincount(rows[keep], weight * en, len(ctx.x))
-            sums[2 * j + 1] += np.bincount(rows[keep], weight, len(ctx.x))
+            num_n[j, :, 0] += np.bincount(rows[keep], weight * en, n)
+            den[j] += np.bincount(rows[keep], weight, n)
+            for a in range(c if vector else 0):
+                num_t[j, :, a] += np.bincount(rows[keep], weight * et[:, a], n)
     if not seen:
-        return math.nan, math.nan, scale, math.nan
-    means = [np.abs(sums[2 * j][sums[2 * j + 1] > 0] / sums[2 * j + 1][sums[2 * j + 1] > 0])
-             for j in (0, 1)]
-    return dev_n, dev_t, scale, float(max(m.max(initial=0.0) for m in means))
+        return none
+    mean_t = _largest_mean(num_t, den) if vector else math.nan
+    return dev_n, dev_t, scale, _largest_mean(num_n, den), mean_t
 
 
 def jump_order(h, dev, scale, window: int = 3) -> tuple[float, str]:
@@ -168,15 +184,17 @@ def _settled(m: float) -> float:
 
 
 def band_order(m: float, m_t: float, treatment, form, norm: str = "linf",
-               m_mean: float = math.nan) -> tuple[float, str]:
+               m_mean: float = math.nan, m_t_mean: float = math.nan) -> tuple[float, str]:
     """(predicted band order, note) of ``form`` under ``treatment`` from the jump orders m*
-    (m_t: the tangential components' for a vector field, else nan; m_mean: the weighted
-    means', which a radial form (``form.radial``) takes where it is known), docs/theory.md §4.3:
+    (m_t: the tangential components' for a vector field, else nan; m_mean, m_t_mean: the
+    weighted means', where known), docs/theory.md §4.3, §4.16:
 
-      min(m* - k, 2) with k = form.order; the divergence min(m*(v_n) - 1, m*(v_t), 2) (§4.9);
-      another operator on a vector field min(m*(v_n), m*(v_t)) - k; every gradient form alike,
-      the corrected one included (the support is complete, adjustment 1); L2 over the band
-      + 1/2 (§4.10).
+      min(m* - k, 2) with k = form.order, m* of the weighted means for a radial form
+      (``form.radial``); the divergence min(m*(v_n) - 1, m*_t, 2) (§4.9), with m*_t = m*(v_t),
+      or m*(v_t) - 1 where the tangential deviation is odd along the wall (its means of a
+      higher order: the tangential derivative sees it); another operator on a vector field
+      min(m*(v_n), m*(v_t)) - k; every gradient form alike, the corrected one included (the
+      support is complete, adjustment 1); L2 over the band + 1/2 (§4.10).
 
     nan, with the reason, for a treatment without sources beyond the walls (its table
     prediction stands), for one that also divides by gamma (adjustment 2: it raises the order
@@ -198,7 +216,11 @@ def band_order(m: float, m_t: float, treatment, form, norm: str = "linf",
         what = f"m* = {m:.2f}" + (f", m*(v_t) = {m_t:.2f}" if vector else "")
         return math.nan, f"{what}: not settled on an integer"
     k = form.order
-    if vector and form.operator == "divergence":
+    odd = vector and math.isfinite(mt) and _settled(m_t_mean) > mt
+    if vector and form.operator == "divergence" and odd:
+        p, rule = min(mn - 1, mt - 1), ("min(m*(v_n) - 1, m*(v_t) - 1, 2): v_t's deviation is "
+                                       f"odd along the wall (means m* = {m_t_mean:.2f})")
+    elif vector and form.operator == "divergence":
         p, rule = min(mn - 1, mt), "min(m*(v_n) - 1, m*(v_t), 2)"
     elif vector:
         p, rule = min(mn, mt) - k, f"min(m*(v_n), m*(v_t)) - {k}, capped at 2"
@@ -214,20 +236,23 @@ def band_order(m: float, m_t: float, treatment, form, norm: str = "linf",
     return p, note
 
 
-def predict(treatment, form, h, dev, dev_t, scale, dev_mean=None) -> tuple[float, float, dict]:
+def predict(treatment, form, h, dev, dev_t, scale, dev_mean=None, dev_mean_t=None
+            ) -> tuple[float, float, dict]:
     """(m*, m*(v_t), {norm: (predicted band order, note)}) of one case from its levels'
-    deviations (``deviation``; ``dev_mean`` the weighted means, None where the results lack
-    them): :func:`jump_order` then :func:`band_order` for the band's L-infinity and L2 norms.
-    m*(v_t) is nan for a scalar field."""
+    deviations (``deviation``; ``dev_mean``, ``dev_mean_t`` the weighted means, None where the
+    results lack them): :func:`jump_order` then :func:`band_order` for the band's L-infinity
+    and L2 norms. m*(v_t) is nan for a scalar field."""
     m, how = jump_order(h, dev, scale)
-    m_t = m_mean = math.nan
+    m_t = m_mean = m_t_mean = math.nan
     if form.acts_on == "vector":
         m_t, how_t = jump_order(h, dev_t, scale)
         how = f"{how}; v_t: {how_t}"
+        if dev_mean_t is not None:
+            m_t_mean = jump_order(h, dev_mean_t, scale)[0]
     elif form.radial and dev_mean is not None:
         m_mean = jump_order(h, dev_mean, scale)[0]
     out = {}
     for norm in ("linf", "l2"):
-        p, note = band_order(m, m_t, treatment, form, norm, m_mean)
+        p, note = band_order(m, m_t, treatment, form, norm, m_mean, m_t_mean)
         out[norm] = (p, note if np.isfinite(p) or not treatment.ghosts else f"{note} ({how})")
     return m, m_t, out

@@ -85,11 +85,11 @@ def run_task(task: dict) -> list[dict]:
 
 
 TIMINGS = ("setup_s", "assembly_s", "eval_s", "time_s")   # wall times: not reproducible
+EXTENSION = ("ext_dev", "ext_dev_t", "ext_scale", "ext_dev_mean", "ext_dev_mean_t")
 _MEASURED = [f"{q}_{norm}_{region}" for q in ("err", "rel", "roundoff")
              for norm in ("linf", "l2") for region in ("band", "interior", "all")] + [
     "ref_err_band", "ref_err_interior", "ref_err_all", "ref_err", "defect_linf_interior",
-    "defect_l2_interior", "n_outside", "ext_dev", "ext_dev_t", "ext_scale", "ext_dev_mean",
-    *TIMINGS]
+    "defect_l2_interior", "n_outside", *EXTENSION, *TIMINGS]
 
 
 def _ref_errors(field, s: Setup, op: operators.Assembled, treatment: boundary.Treatment,
@@ -126,20 +126,19 @@ def _extension(treatment: boundary.Treatment, s: Setup, field, conditions: bound
                maps) -> dict:
     """The columns ext_dev, ext_dev_t (max |u_g - u(y_g)| over the pairs of a band target and
     a source beyond the walls: the scalar or normal component, the tangential ones), ext_scale
-    (max |u|) and ext_dev_mean (the largest kernel-weighted mean of the scalar or normal
-    deviation over a band target's sources) of ``treatment`` at this level
+    (max |u|), ext_dev_mean and ext_dev_mean_t (the largest kernel-weighted mean of the
+    scalar or normal deviation, and of the tangential one, over a band target's sources) of
+    ``treatment`` at this level
     (``boundary.smoothness.deviation``).
     ``maps``: the treatment's value maps for ``field``. The continuation u(y_g) needs a field
     that evaluates anywhere: an analytic field, or a FEM reference's ``exact`` solution (with
     value maps of its own); else nan."""
     smooth = field if isinstance(field, AnalyticField) else getattr(field, "exact", None)
     if not treatment.ghosts or not isinstance(smooth, AnalyticField):
-        return dict.fromkeys(("ext_dev", "ext_dev_t", "ext_scale", "ext_dev_mean"),
-                             float("nan"))
+        return dict.fromkeys(EXTENSION, float("nan"))
     if smooth is not field or maps is None:
         maps = boundary.value_maps(treatment, s, smooth, conditions)
-    dev, dev_t, scale, mean = smoothness.deviation(s, treatment, as_maps(maps), smooth)
-    return {"ext_dev": dev, "ext_dev_t": dev_t, "ext_scale": scale, "ext_dev_mean": mean}
+    return dict(zip(EXTENSION, smoothness.deviation(s, treatment, as_maps(maps), smooth)))
 
 
 def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
