@@ -126,7 +126,9 @@ def reduced_orders():
 
 def test_reduced_run_meets_the_band_expectations(reduced_orders):
     """§4.17: truncation O(1) (difference) and O(h) (corrected), the odd mirror O(h), Takeda's
-    tangential O(1), Adami's m* = 1: the expectations of these rows hold."""
+    tangential O(1), Adami's m* = 1: the expectations of these rows hold. The extension's own
+    prediction of Takeda's rows is O(1) too (§4.16: its tangential deviation is odd along the
+    wall); it once read m*(v_t) = 1 as order 1."""
     band = reduced_orders[(reduced_orders.region == "band") & (reduced_orders.norm == "linf")]
     assert len(band) == 8
     exps = [e for e in gate.load_expected(library.expected())
@@ -137,7 +139,7 @@ def test_reduced_run_meets_the_band_expectations(reduced_orders):
     covered = gate.predicted(band, exps)
     assert covered.predicted.notna().all()
     takeda = band[band.treatment == "takeda"]
-    assert (takeda.verdict == "inconsistent").all() and (takeda.predicted_ext == 1).all()
+    assert (takeda.verdict == "inconsistent").all() and (takeda.predicted_ext == 0).all()
 
 
 def test_the_espanol_revenga_interior_floor_is_saturated_by_its_lattice_defect():
