@@ -22,18 +22,8 @@ H = [0.02, 0.01, 0.005]
 
 def _jump_order(scene: dict, treatment: str) -> float:
     """m* of ``treatment`` from its deviations at the levels H of ``scene`` (wendland-c4)."""
-    sc = scene_from_dict(scene)
-    field = study.fields(sc)["scalar"]
-    conditions = boundary.Conditions.of(sc.field)
-    t = boundary.get_treatment(treatment)
-    dev, scale = [], []
-    for level in sc.levels:
-        s = study.prepare(sc, "wendland-c4", level.h, level.eps)
-        d, _, u, _, _ = smoothness.deviation(s, t, boundary.value_maps(t, s, field, conditions),
-                                             field)
-        dev.append(d)
-        scale.append(u)
-    return smoothness.jump_order([lv.h for lv in sc.levels], dev, scale)[0]
+    h, dev, _, scale, _, _ = _deviations(scene, treatment)
+    return smoothness.jump_order(h, dev, scale)[0]
 
 
 def _scene(make_scene_dict, treatment: str, data: str = "dirichlet") -> dict:
@@ -182,33 +172,25 @@ def test_a_vector_extension_is_split_along_the_normal(make_scene_dict, kind, m_n
                                             "h_over_eps": 2.0},
                             study={"operators": ["divergence/standard"],
                                    "treatments": ["ghost-condition"]})
-    sc = scene_from_dict(scene)
-    field = study.fields(sc)["vector"]
+    h, dev, dev_t, scale, _, _ = _deviations(scene, "ghost-condition", "vector")
     t = boundary.get_treatment("ghost-condition")
-    rows = []
-    for level in sc.levels:
-        s = study.prepare(sc, "wendland-c4", level.h, level.eps)
-        maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
-        rows.append(smoothness.deviation(s, t, maps, field))
-    dev, dev_t, scale, _, _ = np.array(rows).T
     form = operators.get_operator("divergence", "standard")
-    got_n, got_t, predicted = smoothness.predict(t, form, [lv.h for lv in sc.levels], dev,
-                                                 dev_t, scale)
+    got_n, got_t, predicted = smoothness.predict(t, form, h, dev, dev_t, scale)
     assert abs(got_n - m_n) < 0.1 and abs(got_t - m_t) < 0.1, (got_n, got_t)
     assert predicted["linf"][0] == 1 and predicted["l2"][0] == 1.5
 
 
-def _deviations(scene: dict, treatment: str, kernel: str = "wendland-c4"):
-    """(h, max |D|, scale, weighted-mean |D|) of ``treatment`` over the levels of ``scene``."""
-    sc = scene_from_dict(scene)
-    field = study.fields(sc)["scalar"]
+def _deviations(sc, treatment: str, kind: str = "scalar", kernel: str = "wendland-c4"):
+    """(h, max |D|, max |D_t|, scale, weighted-mean |D|, weighted-mean |D_t|) of ``treatment``
+    over the levels of the scene ``sc`` (a Scene or a scene dict), for its ``kind`` field."""
+    sc = scene_from_dict(sc) if isinstance(sc, dict) else sc
+    field = study.fields(sc)[kind]
     t = boundary.get_treatment(treatment)
     rows = []
     for level in sc.levels:
         s = study.prepare(sc, kernel, level.h, level.eps)
         maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
-        d, _, u, mean, _ = smoothness.deviation(s, t, maps, field)
-        rows.append((level.h, d, u, mean))
+        rows.append((level.h, *smoothness.deviation(s, t, maps, field)))
     return np.array(rows).T
 
 
@@ -228,7 +210,7 @@ def test_takedas_tangential_offset_cancels_in_a_radial_weight_only_on_a_smooth_w
                             discretization={"kernels": ["wendland-c4"], "h": [0.2, 0.1, 0.05],
                                             "h_over_eps": 4.0},
                             study={"treatments": ["takeda"]})
-    h, dev, scale, mean = _deviations(scene, "takeda")
+    h, dev, _, scale, mean, _ = _deviations(scene, "takeda")
     assert abs(smoothness.jump_order(h, dev, scale)[0] - 1) < 0.2
     assert abs(smoothness.jump_order(h, mean, scale)[0] - m_mean) < 0.2
     t = boundary.get_treatment("takeda")
@@ -248,16 +230,9 @@ def test_an_odd_tangential_deviation_costs_the_divergence_an_order(treatment, m_
     weighted means O(h^2); the divergence's tangential derivative sees the odd part, so the
     prediction is m*(v_t) - 1 = 0 (observed: inconsistent). The mirror rules' tangential
     deviations are even (their means of the same order) and keep min(m*(v_n) - 1, m*(v_t)) = 1."""
-    sc = load_scene(library.scene_file("catalogue-2d-vector"))
-    field = study.fields(sc)["vector"]
+    h, dev, dev_t, scale, mean, mean_t = _deviations(
+        load_scene(library.scene_file("catalogue-2d-vector")), treatment, "vector")
     t = boundary.get_treatment(treatment)
-    rows = []
-    for level in sc.levels:
-        s = study.prepare(sc, "wendland-c4", level.h, level.eps)
-        maps = boundary.value_maps(t, s, field, boundary.Conditions.of(sc.field))
-        rows.append(smoothness.deviation(s, t, maps, field))
-    dev, dev_t, scale, mean, mean_t = np.array(rows).T
-    h = [lv.h for lv in sc.levels]
     assert abs(smoothness.jump_order(h, dev_t, scale)[0] - m_t) < 0.2
     assert abs(smoothness.jump_order(h, mean_t, scale)[0] - 2) < 0.2
     for variant in ("difference", "corrected"):
