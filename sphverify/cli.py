@@ -306,7 +306,7 @@ def _cache_folder(folder: str | None):
 
 
 def _command(args) -> int:
-    plugins.load(getattr(args, "plugin", []))
+    plugins.load(getattr(args, "plugin", []) + getattr(args, "plugin_after", []))
     if getattr(args, "max_dofs", None):      # read by the FEM guard, here and in the workers
         os.environ["SPHVERIFY_MAX_DOFS"] = str(args.max_dofs)
     if args.command is None:
@@ -406,7 +406,9 @@ def _parser() -> _Parser:
                        help=f"the cache folder (FEM references, task results; default "
                             f"${cachedir.ENV}, else the user's cache folder)")
     for p in (parser, p_run, p_gate, p_list, p_check):
+        # after the subcommand into a list of its own: one list would lose those given before
         p.add_argument("--plugin", metavar="MODULE", action="append", default=argparse.SUPPRESS,
+                       dest="plugin" if p is parser else "plugin_after",
                        help="import this module first: it registers kernels, operators or "
                             "treatments (the workers import it too); may be repeated")
     return parser

@@ -155,3 +155,16 @@ def test_a_registration_in_main_or_in_the_package_names_no_plugin(monkeypatch):
     for module in ("__main__", "sphverify.boundary.takeda", None):
         plugins.note(module)
     assert plugins.given() == []
+
+
+def test_plugins_given_before_and_after_the_subcommand_are_all_loaded(plugin_dir, capsys):
+    """`--plugin A list --plugin B` once loaded B alone: the subcommand's list replaced the
+    one given before it. A module that cannot load, named before the subcommand, is now the
+    one line and exit 2 it should be."""
+    from sphverify.cli import main
+
+    assert main(["--plugin", "svtest_no_such_module", "list", "--plugin",
+                 "svtest_ghost_zero"]) == 2
+    assert "cannot load the plugin 'svtest_no_such_module'" in capsys.readouterr().err
+    assert main(["--plugin", "svtest_ghost_zero", "list", "--plugin", "svtest_ghost_zero"]) == 0
+    assert "ghost-zero" in capsys.readouterr().out
