@@ -31,8 +31,9 @@ def _flat_wall_moments(kernel, h: float, d: float) -> tuple[float, float]:
     def w(x, y):
         return kernel.value(np.atleast_1d(np.hypot(x, y)), h, 2)[0]
 
-    moment = integrate.quad(lambda t: t * t * w(t, d), -2 * h, 2 * h, limit=200)[0]
-    gamma = integrate.dblquad(lambda y, x: w(x, y - d), -2 * h, 2 * h, 0.0, 2 * h + d)[0]
+    reach = kernel.support(h)
+    moment = integrate.quad(lambda t: t * t * w(t, d), -reach, reach, limit=200)[0]
+    gamma = integrate.dblquad(lambda y, x: w(x, y - d), -reach, reach, 0.0, reach + d)[0]
     return moment, gamma
 
 
@@ -43,12 +44,13 @@ def test_boundary_integral_laplacian_carries_the_trace_along_the_wall(make_scene
     u_ss oint t^2 W dS / (gamma d) at distance d. For u = sin 2 pi x + exp(0.9 y) the first row's
     error is that term (over 50: it grows like 1/s) to 4 % of its size at h = 0.1, and the rest
     falls by half or more at h = 0.05, at h/eps = 4 and 8."""
-    field = AnalyticField.from_text("sin(2*pi*x) + exp(0.9*y)", 2)
+    u = "sin(2*pi*x) + exp(0.9*y)"
+    field = AnalyticField.from_text(u, 2)
     kernel = get_kernel("wendland-c4")
     sc = sv.scene_from_dict(make_scene_dict(
         2, domain={"kind": "rectangle", "bounds": [[0.0, 1.0], [0.0, 1.0]],
                    "periodic": [True, False]},
-        field={"u": "sin(2*pi*x) + exp(0.9*y)"},
+        field={"u": u},
         discretization={"kernels": ["wendland-c4"], "h": [0.1, 0.05], "h_over_eps": ratio},
         study={"operators": ["laplacian/morris"], "treatments": ["boundary-integral-analytic"]}))
     residual = []
