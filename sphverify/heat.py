@@ -36,10 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import sympy
-from scipy.sparse.linalg import splu
 
 from . import boundary, operators, study
 from .fields import parse_expression
+from .linear import factorized
 
 __all__ = ["SCHEMES", "THETA", "EXPLICIT_FRACTION", "GROWTH_LIMIT", "SpaceTime", "Snapshot",
            "problem_of", "theta_steps", "default_steps", "heat_row"]
@@ -151,7 +151,7 @@ def theta_steps(M: sp.csr_matrix, data, u0: np.ndarray, T: float, steps: int, th
     e = np.random.default_rng(seed).standard_normal(n)
     U = np.column_stack([u0, e / np.linalg.norm(e)])
     eye = sp.identity(n, format="csc")
-    lu = splu((eye - theta * dt * M).tocsc()) if theta > 0 else None
+    solve = factorized(eye - theta * dt * M) if theta > 0 else None
     right = (eye + (1.0 - theta) * dt * M).tocsr()
     b_old = data(0.0)
     growth = 1.0
@@ -160,7 +160,7 @@ def theta_steps(M: sp.csr_matrix, data, u0: np.ndarray, T: float, steps: int, th
             b_new = data((k + 1) * dt)
             rhs = right @ U
             rhs[:, 0] += dt * (theta * b_new + (1.0 - theta) * b_old)
-            U = rhs if lu is None else lu.solve(rhs)
+            U = rhs if solve is None else solve(rhs)
             size = float(np.linalg.norm(U[:, 1]))
             growth = max(growth, size)
             if not (np.isfinite(U).all() and math.isfinite(size)):

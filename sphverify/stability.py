@@ -27,10 +27,10 @@ unknowns with a treatment folded in is the affine map ``M u + c`` (``boundary.cl
 Targets: ``laplacian/<variant>`` (any registered Laplacian) and ``divgrad/<variant>``, the
 pressure Poisson operator as a code builds it, the divergence of the gradient, both in one form
 (``divergence/<variant>`` after ``gradient/<variant>``), the treatment closing both supports.
-Up to :data:`DENSE_MAX` unknowns (three times as many when a tenth of M's entries are nonzero, a
-support that holds most particles) the spectrum is computed in full (LAPACK); above, ARPACK
-(scipy.sparse.linalg) gives the largest-magnitude eigenvalues (rho), those nearest 0 by
-shift-invert (the null space and the rightmost ones of a diffusion operator), the
+Up to :data:`DENSE_MAX` unknowns (three times as many when linear.DENSE_FILL of M's entries
+are nonzero, a support that holds most particles) the spectrum is computed in full (LAPACK);
+above, ARPACK (scipy.sparse.linalg) gives the largest-magnitude eigenvalues (rho), those nearest
+0 by shift-invert (the null space and the rightmost ones of a diffusion operator), the
 largest-real-part ones, and the numerical abscissa by symmetric Lanczos; ``method`` says which.
 """
 
@@ -47,6 +47,7 @@ import scipy.sparse.linalg as spla
 
 from . import analysis, boundary, operators, study
 from .fields import AnalyticField
+from .linear import DENSE_FILL, factorized, product
 
 __all__ = ["TARGETS", "NULL_TOL", "RIGHT_TOL", "DENSE_MAX", "parse_target", "operator_matrix",
            "spectrum", "spectrum_row", "tasks", "run_task", "tables", "verdicts"]
@@ -99,7 +100,7 @@ def operator_matrix(setup: study.Setup, treatment: str, target: str, neumann: bo
                    neumann)
     D, _ = _affine(t, setup, operators.get_operator("divergence", variant), _zero(dim, True),
                    neumann)
-    return (D @ G).tocsr(), None
+    return product(D, G), None
 
 
 def _quantities(lam: np.ndarray, rho: float, near: np.ndarray | None = None,
@@ -201,7 +202,7 @@ def spectrum(M: sp.spmatrix, dense_max: int = DENSE_MAX) -> dict:
     symmetric = bool(sp.linalg.norm(M - M.T) <= 1e-13 * frob)
     try:
         n = M.shape[0]
-        dense = n <= dense_max or (M.nnz >= 0.1 * n * n and n <= 3 * dense_max)
+        dense = n <= dense_max or (M.nnz >= DENSE_FILL * n * n and n <= 3 * dense_max)
         out = _dense(M, symmetric) if dense else _sparse(M, symmetric)
     except (la.LinAlgError, RuntimeError, ValueError) as e:   # singular shift, LAPACK, ARPACK
         return {"status": f"failed: {type(e).__name__}: {e}".splitlines()[0]}
@@ -222,7 +223,7 @@ def condition(M: sp.spmatrix, lam: complex, steps: int = 3) -> float:
     rng = np.random.default_rng(0)
     for shift in (1e-13, 1e-10, 1e-7):
         try:
-            lu = spla.splu(sp.csc_matrix(M - (lam + shift * scale) * sp.identity(n, complex)))
+            solve = factorized(M - (lam + shift * scale) * sp.identity(n, complex))
             break
         except RuntimeError:      # exactly singular at this shift
             continue
@@ -231,9 +232,9 @@ def condition(M: sp.spmatrix, lam: complex, steps: int = 3) -> float:
     x = rng.standard_normal(n) + 0j
     y = x.copy()
     for _ in range(steps):
-        x = lu.solve(x)
+        x = solve(x)
         x /= np.linalg.norm(x)
-        y = lu.solve(y, trans="H")
+        y = solve(y, trans="H")
         y /= np.linalg.norm(y)
     overlap = abs(np.vdot(y, x))
     return math.inf if overlap == 0 else 1.0 / overlap
