@@ -404,53 +404,83 @@ def orders_table(results: pd.DataFrame, rules: VerdictRules | None = None) -> pd
     keys, then region (band, interior, all), then norm (linf, l2); columns are :data:`COLUMNS`.
     """
     rules = rules or VerdictRules()
-    results = results.copy()
+    results = results.reset_index(drop=True)
     if "role" not in results:
-        results["role"] = "main"
-    ok_all = results[results["status"] == "ok"]
-    companions = {key: g for key, g in ok_all[ok_all.role == "companion"].groupby(
-        list(GROUP_KEYS), sort=False, dropna=False)}
-    main = results[results.role == "main"]
-    by_key = {key: g for key, g in main.groupby(list(GROUP_KEYS), sort=True, dropna=False)}
+        results = results.assign(role="main")
+    table = {c: results[c].to_numpy() for c in results.columns}
+    ok_all = table["status"] == "ok"
+    level, path = GROUP_KEYS.index("level"), GROUP_KEYS.index("path")
+
+    def groups(rows: np.ndarray, only_ok: bool) -> dict:
+        """key -> _Rows of ``rows`` (positions), ok rows alone if ``only_ok``, coarse first."""
+        out = {}
+        for key, g in results.loc[rows].groupby(list(GROUP_KEYS), sort=True,
+                                                 dropna=False)["status"]:
+            index = g.index.to_numpy()
+            index = index[ok_all[index]] if only_ok else index
+            out[key] = _Rows(table, index[np.argsort(-table["abscissa"][index].astype(float),
+                                                     kind="mergesort")])
+        return out
+
+    role = table["role"]
+    companions = groups(np.flatnonzero(ok_all & (role == "companion")), True)
+    by_key = groups(np.flatnonzero(role == "main"), True)
     rows = []
-    for key, group in by_key.items():
-        ok = group[group["status"] == "ok"].sort_values("abscissa", ascending=False,
-                                                        kind="mergesort")
-        lv, path = key[GROUP_KEYS.index("level")], key[GROUP_KEYS.index("path")]
+    for key, ok in by_key.items():
+        lv = key[level]
         twin = None
         if lv == "discrete":
             other = list(key)
-            other[GROUP_KEYS.index("level")] = "continuous"
+            other[level] = "continuous"
             twin = by_key.get(tuple(other))
-            twin = None if twin is None else twin[twin["status"] == "ok"]
         ext_m, ext_m_t, ext = _extension_prediction(key, ok)
         smooth_cut = _smooth_cut(key[GROUP_KEYS.index("kernel")])
         for region in REGIONS:
-            cols = [f"err_{norm}_{region}" for norm in NORMS]
-            if len(ok) and ok[cols].isna().all(axis=None):
+            if len(ok) and all(np.isnan(ok[f"err_{norm}_{region}"].astype(float)).all()
+                               for norm in NORMS):
                 continue
             for norm in NORMS:
                 col = f"err_{norm}_{region}"
-                err = ok[col].to_numpy(float)
+                err = ok[col].astype(float)
                 companion = _companion(ok, col, companions.get(key), twin)
                 dcol = ok.get(f"defect_{norm}_{region}")
-                defect = float(dcol.iloc[-1]) if dcol is not None and len(dcol) else math.nan
-                fit = classify(ok["abscissa"], err, ok.get(f"roundoff_{norm}_{region}"),
-                               ok.get(f"ref_err_{region}", ok.get("ref_err")), rules,
-                               level=lv, fixed_h=path == "fixed-h", companion=companion,
-                               defect=defect, smooth_cut=smooth_cut)
+                defect = float(dcol[-1]) if dcol is not None and len(dcol) else math.nan
+                ref = ok.get(f"ref_err_{region}", ok.get("ref_err"))
+                fit = classify(ok["abscissa"], err, ok.get(f"roundoff_{norm}_{region}"), ref,
+                               rules, level=lv, fixed_h=key[path] == "fixed-h",
+                               companion=companion, defect=defect, smooth_cut=smooth_cut)
                 last = np.flatnonzero(np.isfinite(err))
                 i = last[-1] if last.size else None
-                rel = ok[f"rel_{norm}_{region}"].to_numpy(float)
-                ref = ok.get(f"ref_err_{region}", ok.get("ref_err"))
+                rel = ok[f"rel_{norm}_{region}"].astype(float)
                 p_ext, note = ext.get(norm, (np.nan, "")) if region == "band" else (np.nan, "")
                 rows.append((*key, region, norm, fit.order, fit.order_stderr, fit.verdict,
                              np.nan, p_ext, ext_m, ext_m_t, note,
                              " ".join(f"{x:.2f}" for x in fit.pairwise), fit.floor, fit.evidence,
                              np.nan if i is None else err[i], np.nan if i is None else rel[i],
-                             np.nan if i is None or ref is None else float(ref.iloc[i]),
+                             np.nan if i is None or ref is None else float(ref[i]),
                              fit.n_levels))
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+class _Rows:
+    """Some rows of a results table, column by column as numpy arrays: what one case's verdict
+    reads, many times over (a pandas column access costs ~0.1 ms, an array's slice ~1 us: the
+    default suite's table, 4478 verdicts, took 11 s through pandas)."""
+
+    def __init__(self, table: dict[str, np.ndarray], index: np.ndarray):
+        self._table, self._index = table, index
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        return self._table[column][self._index]
+
+    def __contains__(self, column: str) -> bool:
+        return column in self._table
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def get(self, column: str, default=None):
+        return self[column] if column in self._table else default
 
 
 def _smooth_cut(kernel: str) -> bool:
@@ -460,7 +490,7 @@ def _smooth_cut(kernel: str) -> bool:
     return known is not None and known.smoothness >= 0
 
 
-def _extension_prediction(key: tuple, ok: pd.DataFrame) -> tuple[float, float, dict]:
+def _extension_prediction(key: tuple, ok: _Rows) -> tuple[float, float, dict]:
     """(m*, m*(v_t), {norm: (predicted band order, note)}) of one case from the extension's
     deviations of its levels (``boundary.smoothness``); nan without them (results from before
     the columns, an unknown treatment or operator)."""
@@ -479,25 +509,24 @@ def _extension_prediction(key: tuple, ok: pd.DataFrame) -> tuple[float, float, d
                               ok["ext_scale"], ok.get("ext_dev_mean"), ok.get("ext_dev_mean_t"))
 
 
-def _companion(ok: pd.DataFrame, col: str, extra: pd.DataFrame | None,
-               twin: pd.DataFrame | None) -> Companion | None:
+def _companion(ok: _Rows, col: str, extra: _Rows | None, twin: _Rows | None) -> Companion | None:
     """The companion of one case, region and norm: the continuous level at the finest h the
     two share (when the study has it), else the study's twice-h/eps measurement."""
-    own = dict(zip(ok["h"], ok[col]))
+    own = dict(zip(ok["h"], ok[col].astype(float)))
     if twin is not None and len(twin):
         shared = [h for h in twin["h"] if h in own and np.isfinite(own[h])]
         if shared:
             h = min(shared)
-            value = float(twin.loc[twin["h"] == h, col].iloc[0])
+            value = float(twin[col][twin["h"] == h][0])
             if np.isfinite(value):
                 return Companion("continuous", float(h), value, float(own[h]))
     if extra is not None and len(extra):
         dcol = col.replace("err_", "defect_", 1)
         nan = np.full(len(extra), np.nan)
-        defect = extra[dcol].to_numpy(float) if dcol in extra else nan
+        defect = extra[dcol].astype(float) if dcol in extra else nan
         own_defect = dict(zip(ok["h"], ok[dcol])) if dcol in ok else {}
-        order = np.argsort(extra["h"].to_numpy(float), kind="stable")
-        for h, value, d in zip(extra["h"].to_numpy()[order], extra[col].to_numpy(float)[order],
+        order = np.argsort(extra["h"].astype(float), kind="stable")
+        for h, value, d in zip(extra["h"][order], extra[col].astype(float)[order],
                                defect[order]):
             if h in own and np.isfinite(value) and np.isfinite(own[h]):
                 return Companion("ratio", float(h), float(value), float(own[h]), float(d),
