@@ -50,10 +50,11 @@ them, 1073 MB against 674 MB.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from . import boundary, operators
 from .domains import BOX_KINDS
@@ -62,7 +63,7 @@ from .geometry import Box, make_domain
 from .kernels import KERNELS
 from .scene import SceneError
 
-__all__ = ["Estimate", "estimates", "bytes_per_pair", "fit_workers", "parse_size",
+__all__ = ["Estimate", "estimate", "estimates", "bytes_per_pair", "check", "parse_size",
            "default_max_memory"]
 
 TRANSIENT = {1: 85.0, 2: 95.0, 3: 105.0}    # bytes per pair while a block is built
@@ -107,8 +108,11 @@ def default_max_memory() -> int:
     return int(min(DEFAULT_MAX_MEMORY, 0.75 * physical))
 
 
-def _entries(form: operators.OperatorForm, dim: int) -> int:
-    """Scalar entries n_out x n_in of a form (its exact value's width times its input's)."""
+@functools.lru_cache(maxsize=None)
+def _entries(key: tuple[str, str], dim: int) -> int:
+    """Scalar entries n_out x n_in of the form ``key`` (its exact value's width times its
+    input's); kept per form and dimension, since a run's admission asks for every task."""
+    form = operators.OPERATORS[key]
     vector = form.acts_on == "vector"
     probe = AnalyticField.from_text(["x"] * dim if vector else "x", dim)
     n_out = form.exact(probe, [[0.5] * dim]).reshape(1, -1).shape[1]
@@ -122,10 +126,10 @@ def bytes_per_pair(dim: int, arrays: int, scratch: int | None = None) -> float:
     return MARGIN * max(TRANSIENT[dim], BASE[dim] + 8.0 * (arrays + scratch))
 
 
-def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[bool]
-           ) -> tuple[float, float]:
-    """(targets, pairs): the particles at spacing ~eps (``targets = "band"``: those of a layer
-    of the support's depth, ``particles.layer_volume``), and their pairs with sources of
+def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[bool],
+           band: bool) -> tuple[float, float]:
+    """(targets, pairs): the particles at spacing ~eps (``band``: those of a layer of the
+    support's depth, ``particles.layer_volume``), and their pairs with sources of
     ``density`` per unit volume inside the domain widened on the axes with ``images``."""
     from .particles import layer_volume
 
@@ -135,7 +139,7 @@ def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[b
         n = math.prod(max(1, round(length / eps)) for length in lengths)
     else:
         n = math.prod(lengths) / eps**dim
-    if scene.targets == "band":
+    if band:
         n = min(n, layer_volume(geo, radius) / eps**dim)
     reach = math.prod(length + (2 * min(radius, length) if img else 0.0)
                       for length, img in zip(lengths, images))
@@ -183,64 +187,76 @@ def _wall_pairs(geo, n: float, lv, kernel, radius: float, dim: int) -> float:
     return pairs
 
 
-def estimates(scene) -> list[Estimate]:
-    """The size of every task of ``scene`` (``study.tasks`` order)."""
+def estimate(scene, task: dict) -> Estimate:
+    """The size of one measurement task of ``scene`` (``study.tasks``, ``study.companion_tasks``,
+    ``twoscale.map_tasks``): its kernel, resolution and level, and the optional keys that change
+    it -- ``eps_factor`` (the spacing times this at the same h), ``quadrature`` (cells per h of
+    the continuous level), ``band_only``, and the subsets ``treatments`` and ``operators``."""
     dim = scene.dim
     geo = make_domain(scene.domain)
-    treatments = [boundary.TREATMENTS[t] for t in scene.treatments]
+    names = task.get("treatments") or scene.treatments
+    ops = [k for k in scene.operators
+           if not task.get("operators") or "/".join(k) in task["operators"]]
+    treatments = [boundary.TREATMENTS[t] for t in names]
     closings = {t.closing for t in treatments}
     renormalised = {t.closing for t in treatments if t.renormalise is not None}
     ghosts = any(t.ghosts for t in treatments)
     periodic = scene.domain.get("periodic", [False] * dim)
     images = [bool(p) or ghosts for p in periodic]
-    arrays = (len(closings) * max(_entries(operators.OPERATORS[k], dim) for k in scene.operators)
+    arrays = (len(closings) * max(_entries(k, dim) for k in ops)
               + 2 * len(renormalised))
     scratch = max(dim if operators.OPERATORS[k].scratch is None else operators.OPERATORS[k].scratch
-                  for k in scene.operators)
+                  for k in ops)
     per_pair = bytes_per_pair(dim, arrays, scratch)
     walled = any("wall" in t.sources for t in treatments)
-    interpolated = sum(1 for t in scene.treatments if "layer" in boundary.TREATMENTS[t].sources
-                       and boundary.TREATMENTS[t].values is not None)
-    out = []
-    for level in scene.formulations:
-        for kernel in scene.kernels:
-            for i, lv in enumerate(scene.levels):
-                radius = KERNELS[kernel].support(lv.h)
-                if level == "discrete":
-                    n, pairs = _pairs(scene, geo, lv.eps, radius, lv.eps**-dim, images)
-                    pairs += interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim)
-                    key = f"discretization (level {i})"
-                else:                     # 5-point and 3-point Gauss nodes, cells ~h/quadrature
-                    cell = _cell(scene, lv, geo)
-                    n, pairs = 0.0, 0.0
-                    for g in (5, 3):
-                        density = (g / cell) ** dim
-                        n, p = _pairs(scene, geo, lv.eps, radius, density, images)
-                        pairs += p + interpolated * _layer_pairs(geo, radius, density, dim)
-                    key = f"study.quadrature (continuous level {i})"
-                if walled:
-                    pairs += _wall_pairs(geo, n, lv, KERNELS[kernel], radius, dim)
-                task = f"kernel {kernel}, h = {lv.h:g}, eps = {lv.eps:g}, {level}"
-                out.append(Estimate(key, task, n, pairs, pairs * per_pair))
-    return out
+    interpolated = sum(1 for t in treatments if "layer" in t.sources and t.values is not None)
+    i, kernel, level = task["resolution"], task["kernel"], task["level"]
+    lv = scene.levels[i]
+    lv = replace(lv, eps=lv.eps * task.get("eps_factor", 1.0))
+    radius = KERNELS[kernel].support(lv.h)
+    band = scene.targets == "band" or task.get("band_only", False)
+    if level == "discrete":
+        n, pairs = _pairs(scene, geo, lv.eps, radius, lv.eps**-dim, images, band)
+        pairs += interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim)
+        key = f"discretization (level {i})"
+    else:                     # 5-point and 3-point Gauss nodes, cells ~h/quadrature
+        cell = _cell(scene, lv, geo, task.get("quadrature"))
+        n, pairs = 0.0, 0.0
+        for g in (5, 3):
+            density = (g / cell) ** dim
+            n, p = _pairs(scene, geo, lv.eps, radius, density, images, band)
+            pairs += p + interpolated * _layer_pairs(geo, radius, density, dim)
+        key = f"study.quadrature (continuous level {i})"
+    if walled:
+        pairs += _wall_pairs(geo, n, lv, KERNELS[kernel], radius, dim)
+    name = f"kernel {kernel}, h = {lv.h:g}, eps = {lv.eps:g}, {level}"
+    return Estimate(key, name, n, pairs, pairs * per_pair)
 
 
-def _cell(scene, lv, geo) -> float:
-    """The quadrature cell width the continuous level uses (study.quadrature_cells): from the
-    spacing of the particles (a box's first axis, the polar lattice's rings)."""
+def estimates(scene) -> list[Estimate]:
+    """The size of every main task of ``scene`` (``study.tasks`` order)."""
+    return [estimate(scene, {"kernel": k, "resolution": i, "level": level})
+            for level in scene.formulations for k in scene.kernels
+            for i in range(len(scene.levels))]
+
+
+def _cell(scene, lv, geo, per_h: int | None = None) -> float:
+    """The quadrature cell width the continuous level uses (study.quadrature_cells, ``per_h``
+    cells per h: the scene's unless given): from the spacing of the particles (a box's first
+    axis, the polar lattice's rings)."""
     from types import SimpleNamespace
 
     from .particles import first_spacing
     from .study import quadrature_cells
 
     spacing = first_spacing(geo, lv.eps, scene.lattice)
-    return quadrature_cells(SimpleNamespace(spacing=(spacing,)), lv.h, scene.quadrature)
+    return quadrature_cells(SimpleNamespace(spacing=(spacing,)), lv.h, per_h or scene.quadrature)
 
 
-def fit_workers(scenes: list, workers: int, max_memory: int) -> int:
-    """How many tasks may run at once within ``max_memory`` (at most ``workers``); SceneError
-    (one line naming the scene, the key and the estimate) when one task alone exceeds it."""
-    largest = 0.0
+def check(scenes: list, max_memory: int) -> None:
+    """SceneError (one line naming the scene, the key and the estimate) when one main task of
+    ``scenes`` alone exceeds ``max_memory`` bytes; how many run at once is the run's
+    admission's to decide (``study.admission``), task by task."""
     for scene in scenes:
         for e in estimates(scene):
             if e.bytes > max_memory:
@@ -248,8 +264,6 @@ def fit_workers(scenes: list, workers: int, max_memory: int) -> int:
                     f"scene '{scene.name}': {e.key}: {e.task} needs ~{e.pairs:.2g} neighbour "
                     f"pairs, ~{_size(e.bytes)} for one task (--max-memory {_size(max_memory)}); "
                     "coarsen it, or raise --max-memory if the machine has it")
-            largest = max(largest, e.bytes)
-    return max(1, min(workers, int(max_memory // max(largest, 1.0))))
 
 
 def _size(n: float) -> str:

@@ -41,6 +41,20 @@ def both(fn):
     return numba.njit(parallel=True, cache=True)(fn), numba.njit(cache=True)(serial)
 
 
+def choices(kernels: tuple) -> tuple:
+    """The compilations :func:`pick` may return on this process's threads: both, or the serial
+    one alone on one thread (a process-pool worker), so that warming up compiles nothing that
+    will not run (the threaded compilations take about 2.5x as long to compile)."""
+    return kernels if numba.get_num_threads() > 1 else kernels[1:]
+
+
+def ordered(calls: list, reverse: bool) -> list:
+    """``calls`` in their order, or reversed: two processes that warm up at once from an empty
+    cache walk the list from opposite ends, each compiling about half of it and loading the
+    other half from numba's on-disk cache as the other process writes it."""
+    return calls[::-1] if reverse else calls
+
+
 def pick(kernels: tuple, work: float):
     """The threaded compilation for ``work`` >= PARALLEL_WORK items on more than one thread,
     else the serial one."""

@@ -25,12 +25,12 @@ only as a check in the tests and as the baseline in the benchmark.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, partial
 
 import numba
 import numpy as np
 
-from .jit import both, pick
+from .jit import both, choices, ordered, pick
 from .kernels import pair_weights
 
 __all__ = ["Pairs", "pairs", "search", "CUT_MARGIN", "SUBCELLS"]
@@ -241,13 +241,16 @@ def pairs(x: np.ndarray, y: np.ndarray, radius: float) -> Pairs:
     return search(x, y, radius)[0]
 
 
-def warm_up() -> None:
-    """Run both compilations of the walk once on a few points (loads the cached machine code)."""
+def warm_up(reverse: bool = False) -> None:
+    """Run the compilations of the walk that may run here (``jit.choices``) once on a few
+    points, in ``jit.ordered`` order (loads the cached machine code, or compiles it)."""
     x = np.zeros((4, 2))
     g = _grid(x, x, 1.0)
     order, start = _cell_sort(x, g.lo, g.inv, g.ncell)
-    for walk in _walk:
-        for mode in (_COUNT, _BLOCK):
-            walk(mode, x, order, x, order, np.ones(4), start, g.lo, g.inv, g.ncell, SUBCELLS,
-                 1.0, np.arange(0, 20, 4), np.zeros(16, INDEX), np.zeros((2, 16)), np.zeros(16),
-                 np.zeros(16), 4, 1.0, 1.0, 4)
+
+    calls = [partial(fn, mode, x, order, x, order, np.ones(4), start, g.lo, g.inv, g.ncell,
+                     SUBCELLS, 1.0, np.arange(0, 20, 4), np.zeros(16, INDEX), np.zeros((2, 16)),
+                     np.zeros(16), np.zeros(16), 4, 1.0, 1.0, 4)
+             for fn in choices(_walk) for mode in (_COUNT, _BLOCK)]
+    for call in ordered(calls, reverse):
+        call()

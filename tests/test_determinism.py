@@ -76,3 +76,17 @@ def test_figures_drawn_by_the_pool_are_the_figures_drawn_here(tmp_path, monkeypa
     assert pool == here and len(pool) >= 6
     assert all((folders["pool"] / f).read_bytes() == (folders["here"] / f).read_bytes()
                for f in pool)
+
+
+def test_every_task_runs_blas_on_one_thread(monkeypatch):
+    """A threaded BLAS sums a dot product in an order set by its thread count, and the FEM
+    references' conjugate gradients stop at another iterate (poisson-disc's errors moved by 1e-7
+    of themselves between one and two threads): every task of a run, in any executor, runs
+    BLAS and LAPACK on one thread."""
+    from threadpoolctl import threadpool_info
+
+    from sphverify.study import sweep
+
+    monkeypatch.setattr(sweep, "run_task", lambda task: threadpool_info())
+    inside = sweep._run_one({})
+    assert inside and {pool["num_threads"] for pool in inside} == {1}

@@ -261,3 +261,21 @@ def test_the_direction_tensor_is_numpys_formula(dim):
     want = np.stack([np.stack([g * b.dx[:, a] * b.dx[:, c] for c in range(dim)])
                      for a in range(dim)])
     np.testing.assert_array_equal(b.direction_tensor(-8.0), want)
+
+
+def test_a_one_thread_process_warms_up_the_serial_loops_alone():
+    """A process-pool worker (numba on one thread) never runs a threaded loop (``jit.pick``),
+    so warming up loads or compiles none: they take ~2.5x as long to compile."""
+    import subprocess
+    import sys
+
+    code = ("import numba; numba.set_num_threads(1)\n"
+            "from sphverify import neighbors, study\n"
+            "from sphverify.operators import pairs\n"
+            "study.warm_up(reverse=True)\n"
+            "loops = [neighbors._walk, pairs._csr_matvec, pairs._csr_moments, pairs._product]\n"
+            "print([len(t.signatures) for t, _ in loops], [len(s.signatures) for _, s in loops])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    threaded, serial = out.stdout.strip().split("] [")
+    assert set(threaded.strip("[").split(", ")) == {"0"}
+    assert "0" not in serial.strip("]").split(", ")

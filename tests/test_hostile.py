@@ -743,15 +743,34 @@ def test_every_way_a_treatment_closes_the_support_is_charged():
     assert peak <= estimate, (peak, estimate)
 
 
-def test_workers_are_fitted_to_the_memory_limit(make_scene_dict):
-    from sphverify.scene import scene_from_dict
+def test_a_task_is_refused_only_when_it_alone_exceeds_the_limit(make_scene_dict):
+    from sphverify.scene import SceneError, scene_from_dict
 
     scene = scene_from_dict(make_scene_dict(2, discretization={"h": [0.1, 0.05],
                                                                "h_over_eps": 4.0}))
     largest = max(e.bytes for e in budget.estimates(scene))
-    assert budget.fit_workers([scene], 8, int(3.5 * largest)) == 3
-    assert budget.fit_workers([scene], 2, int(3.5 * largest)) == 2
-    assert budget.fit_workers([scene], 8, int(largest) + 1) == 1
+    budget.check([scene], int(largest) + 1)
+    with pytest.raises(SceneError, match="for one task"):
+        budget.check([scene], int(largest) - 1)
+
+
+def test_a_task_is_charged_at_its_own_spacing_and_cases(make_scene_dict):
+    """A companion at half the spacing holds ~4^d the pairs of its level; a subset of the
+    cases, fewer coefficient tables."""
+    from sphverify.scene import scene_from_dict
+
+    scene = scene_from_dict(make_scene_dict(
+        2, discretization={"h": [0.1, 0.05], "h_over_eps": 4.0},
+        study={"operators": ["gradient/standard", "laplacian/morris"],
+               "treatments": ["truncation", "shepard", "ghost-antisymmetric"]}))
+    task = {"kernel": scene.kernels[0], "resolution": 0, "level": "discrete"}
+    main = budget.estimate(scene, task)
+    assert main.bytes == budget.estimates(scene)[0].bytes
+    fine = budget.estimate(scene, task | {"eps_factor": 0.5})
+    assert fine.pairs / main.pairs == pytest.approx(4.0**2)
+    one = budget.estimate(scene, task | {"treatments": scene.treatments[:1],
+                                         "operators": ["/".join(scene.operators[0])]})
+    assert one.pairs <= main.pairs and one.bytes < main.bytes
 
 
 @pytest.mark.parametrize("text, size", [("8G", 8 * 2**30), ("512M", 512 * 2**20),

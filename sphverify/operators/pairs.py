@@ -16,6 +16,7 @@ per-pair array written once and read once.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numba
 import numpy as np
@@ -25,7 +26,7 @@ from numba.extending import overload
 from numpy.lib.mixins import NDArrayOperatorsMixin
 
 from .. import neighbors
-from ..jit import both, pick
+from ..jit import both, choices, ordered, pick
 from ..kernels import Kernel, compiled_shape, pair_weights
 from ..neighbors import Pairs
 
@@ -385,29 +386,32 @@ def _pair_block_py(indptr, indices, x, y, volume, sid, c, h, dx, w, f):
 _pair_block = both(_pair_block_py)
 
 
-def warm_up() -> None:
-    """Run both compilations of the loops the study uses once, for a stored coefficient and a
-    ``Product`` of two arrays or of an array and a number (loads the machine code; the study's
-    blocks come from ``block``, so make_block's pass compiles on its first call)."""
+def warm_up(reverse: bool = False) -> None:
+    """Run the compilations of the loops the study uses that may run here (``jit.choices``)
+    once, in ``jit.ordered`` order, for a stored coefficient and a ``Product`` of two arrays or
+    of an array and a number (loads the machine code, or compiles it; the study's blocks come
+    from ``block``, so make_block's pass compiles on its first call)."""
     indptr, indices, data = np.array([0, 1]), np.zeros(1, neighbors.INDEX), np.ones(1)
     out = np.zeros((2, 1))
     dx, weights, tensor = np.zeros((2, 2)), np.ones((1, 3)), np.zeros((2, 2, 2))
+    calls = []
     for matvec, matvec3, absmatvec, rowsum, scale, product, moments, tensor_of, rowcombine in zip(
-            _csr_matvec, _csr_matvec3, _csr_absmatvec, _csr_rowsum, _csr_scale, _product,
-            _csr_moments, _direction_tensor, _csr_rowcombine):
-        scale(indptr, indices, data, data, data, data, out[0], out[1])
+            *map(choices, (_csr_matvec, _csr_matvec3, _csr_absmatvec, _csr_rowsum, _csr_scale,
+                           _product, _csr_moments, _direction_tensor, _csr_rowcombine))):
+        calls.append(partial(scale, indptr, indices, data, data, data, data, out[0], out[1]))
         for b in (None, data, 1.0):
-            matvec(indptr, indices, data, b, data)
-            matvec3(indptr, indices, *[data, b] * 3, data, 3)
-            absmatvec(indptr, indices, data, b, data)
-            rowsum(indptr, data, b)
+            calls += [partial(matvec, indptr, indices, data, b, data),
+                      partial(matvec3, indptr, indices, *[data, b] * 3, data, 3),
+                      partial(absmatvec, indptr, indices, data, b, data),
+                      partial(rowsum, indptr, data, b),
+                      partial(rowcombine, indptr, weights, *[data, b] * 3, 3, out[0])]
             if b is not None:               # dense() multiplies Products alone
-                product(data, b, out[0])
-            rowcombine(indptr, weights, *[data, b] * 3, 3, out[0])
-            for dxk in (dx, dx.T):      # both layouts of the blocks' dx: (n, d) and (d, n).T
-                moments(indptr, data, b, dxk, 2, False)
-        for dxk in (dx, dx.T):
-            tensor_of(dx[0], dxk, 1.0, tensor)   # two pairs: dx's rows
+                calls.append(partial(product, data, b, out[0]))
+            # both layouts of the blocks' dx: (n, d) and (d, n).T
+            calls += [partial(moments, indptr, data, b, d, 2, False) for d in (dx, dx.T)]
+        calls += [partial(tensor_of, dx[0], d, 1.0, tensor) for d in (dx, dx.T)]  # two pairs
+    for call in ordered(calls, reverse):
+        call()
 
 
 def block(x: np.ndarray, y: np.ndarray, volume: np.ndarray, kernel: Kernel, h: float) -> Block:

@@ -247,20 +247,21 @@ def _roundoff(op: operators.Assembled, maps, u_src: np.ndarray, u_own: np.ndarra
     return 4.0 * np.sqrt(max(terms, 1.0)) * np.finfo(float).eps * (1.0 + reach) * size
 
 
-def warm_up() -> None:
-    """Load every compiled loop once, so that no case's time_s carries the one-off cost of
-    loading (or compiling) numba's machine code."""
-    neighbors.warm_up()
-    operators.warm_up()
+def warm_up(reverse: bool = False) -> None:
+    """Load every compiled loop that may run in this process once (or compile it), so that no
+    case's time_s carries the one-off cost of loading or compiling numba's machine code;
+    ``reverse``: in the opposite order (``jit.ordered``: a second worker warming up at once)."""
+    for module in ([operators, neighbors] if reverse else [neighbors, operators]):
+        module.warm_up(reverse)
 
 
-def _one_thread() -> None:
+def _one_thread(reverse: bool = False) -> None:
     """Process-pool workers run numba on one thread each (the pool is the parallelism), and
-    warm up before their first case."""
+    warm up before their first case, every other worker in reverse order."""
     import numba
 
     numba.set_num_threads(1)
-    warm_up()
+    warm_up(reverse)
 
 
 def _write_vtu(task: dict, scene: Scene, treatment: str, x: np.ndarray, arrays: dict) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import multiprocessing
 import os
 import signal
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from threadpoolctl import threadpool_limits
 
 from .. import analysis, budget, cachedir, plugins, taskcache, twoscale
 from ..geometry import make_domain
@@ -27,6 +29,7 @@ from ..kernels import get_kernel
 from ..paths import sweep
 from ..provenance import code_hash, scene_hash
 from ..scene import Scene, check_distinct
+from .admission import Admission
 from .measure import _one_thread, run_task, warm_up
 from .rounds import companion_tasks, tasks
 
@@ -60,10 +63,16 @@ def _watch_parent(parent: int, vtu: str | None) -> None:
     os._exit(1)
 
 
-def _worker_start(parent: int, vtu: str | None) -> None:
+def _worker_start(parent: int, vtu: str | None, started) -> None:
+    """A worker's start: Ctrl-C left to the parent, the parent watched, numba on one thread and
+    warmed up -- the odd-numbered workers (``started``, a shared count) in reverse order, so
+    that on an empty cache two workers compile the loops once between them, not twice."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # started with it blocked: _sigint_blocked
     threading.Thread(target=_watch_parent, args=(parent, vtu), daemon=True).start()
-    _one_thread()
+    with started.get_lock():
+        index = started.value
+        started.value += 1
+    _one_thread(reverse=index % 2 == 1)
 
 
 @contextlib.contextmanager
@@ -98,14 +107,15 @@ def _stop(pool: ProcessPoolExecutor) -> None:
 
 
 def preflight(scenes: list[Scene], executor: str | Executor = "serial",
-              max_memory: int | None = None) -> int:
+              max_memory: int | None = None) -> tuple[int, int]:
     """What a run checks before anything runs — distinct scene names, every task within
     ``max_memory`` bytes (default: budget.default_max_memory()) — each refusal one SceneError
-    line; returns how many tasks may run at once."""
+    line; returns (workers, the memory limit): a process pool has a worker per core, and runs
+    as many tasks at once as fit in the limit together (``admission``)."""
     check_distinct(scenes)
     limit = budget.default_max_memory() if max_memory is None else max_memory
-    cores = (os.cpu_count() or 1) if executor == "processes" else 1
-    return budget.fit_workers(scenes, cores, limit)
+    budget.check(scenes, limit)
+    return ((os.cpu_count() or 1) if executor == "processes" else 1), limit
 
 
 class _Deferred:
@@ -224,18 +234,27 @@ class _Spectra:
 def _run_one(task: dict):
     """What a worker runs: a stability task (``"kind": "stability"``: sphverify.stability's
     spectra and heat runs of one level), a FEM reference to solve into the cache (``"kind":
-    "reference"``, its ``problem``) or a measurement task (:func:`run_task`)."""
-    if task.get("kind") == "reference":
-        from ..references.fem import ReferenceProblem, solve_reference
+    "reference"``, its ``problem``) or a measurement task (:func:`run_task`).
 
-        solve_reference(ReferenceProblem.from_dict(task["problem"]))
-        return None
-    if task.get("kind") == "stability":
-        from .. import stability  # it imports this package
+    BLAS and LAPACK run on one thread, in every executor. Same scene, same numbers: a threaded
+    dot product sums in an order that depends on the thread count, and the FEM references'
+    conjugate gradients then stop at a different iterate (measured: poisson-disc's errors moved
+    by 1e-7 of themselves, its reference-error estimate by 4e-5, between one and two threads).
+    And speed: with two BLAS threads in each of two workers, a stability task (dense
+    eigenvalues, LU factors) took 98.6 s beside another busy process against 51.6 s on one
+    thread (hard-curved-wall, finest level)."""
+    with threadpool_limits(1):
+        if task.get("kind") == "reference":
+            from ..references.fem import ReferenceProblem, solve_reference
 
-        plugins.load(task.get("plugins", ()))
-        return stability.run_task(task)
-    return run_task(task)
+            solve_reference(ReferenceProblem.from_dict(task["problem"]))
+            return None
+        if task.get("kind") == "stability":
+            from .. import stability  # it imports this package
+
+            plugins.load(task.get("plugins", ()))
+            return stability.run_task(task)
+        return run_task(task)
 
 
 def _executor_of(executor):
@@ -276,13 +295,15 @@ def _worker_environment():
 
 
 @contextlib.contextmanager
-def _mapper(executor: str | Executor, workers: int, vtu: str | None):
+def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
+            limit: float = math.inf):
     """A function task -> its future on ``executor`` (:func:`_gathered` takes the results; a
-    serial run's tasks run there, one by one). A process pool lives for the block (the study
-    maps its rounds on it) and never outlives the run: on every way out -- an error, Ctrl-C,
-    SIGTERM made an exception by the command line -- it is stopped before the exception goes on,
-    and each worker exits by itself when its parent is gone. A worker that dies (killed, out of
-    memory) is a RunError."""
+    serial run's tasks run there, one by one). A process pool runs as many tasks at once as
+    their ``size(task)`` bytes fit in ``limit`` together (``admission``). It lives for the
+    block (the study maps its rounds on it) and never outlives the run: on every way out -- an
+    error, Ctrl-C, SIGTERM made an exception by the command line -- it is stopped before the
+    exception goes on, and each worker exits by itself when its parent is gone. A worker that
+    dies (killed, out of memory) is a RunError."""
     if executor == "serial":
         warm_up()
         yield _Deferred
@@ -292,15 +313,16 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None):
         return
     # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
     with _worker_environment():
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_worker_start, initargs=(os.getpid(), vtu))
+        spawn = multiprocessing.get_context("spawn")
+        pool = ProcessPoolExecutor(workers, mp_context=spawn, initializer=_worker_start,
+                                   initargs=(os.getpid(), vtu, spawn.Value("i", 0)))
 
         def submit(task: dict):
             with _sigint_blocked():
                 return pool.submit(_run_one, task)
 
         try:
-            yield submit
+            yield submit if size is None else Admission(submit, size, limit, workers)
         except BrokenProcessPool:
             _stop(pool)
             raise RunError("a worker process died (killed, or out of memory): no results") \
@@ -400,19 +422,27 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
     called as tasks finish (``at_hand``: the first task not finished).
 
     Nothing runs unless ``preflight`` passes; the process pool runs no more tasks at once than
-    fit in ``max_memory`` together. The FEM references are solved first, each once; the cases
-    of every scene are measured next, the longest task first; the flat ones that need a
-    companion measurement to be told apart (a discretisation floor from an inconsistency) get
-    it in a second round, the two-scale maps in a third, and the verdicts are given on
-    everything. The operator spectra (and heat runs) of the scenes that ask for them
+    fit in ``max_memory`` together, each charged its own estimate. The FEM references are solved
+    first, each once; the cases of every scene are measured next, the longest task first; the
+    flat ones that need a companion measurement to be told apart (a discretisation floor from
+    an inconsistency) get it in a second round, the two-scale maps in a third, and the verdicts
+    are given on everything. The operator spectra (and heat runs) of the scenes that ask for them
     (sphverify.stability) depend on none of this: they are given to the workers right behind
     the references, and taken at the end."""
     scenes = scene if isinstance(scene, list) else [scene]
     executor = _executor_of(executor)
-    workers = preflight(scenes, executor, max_memory)
+    workers, limit = preflight(scenes, executor, max_memory)
     folder = cachedir.tasks() if cache is True else Path(cache) if cache else None
     todo = [t for sc in scenes for t in tasks(sc, vtu)]
-    with _mapper(executor, min(workers, len(todo)), vtu) as submit:
+    by_name = {sc.name: sc for sc in scenes}
+
+    def size(task: dict) -> float:
+        """A measurement task's estimated peak; the references and spectra are not charged."""
+        if task.get("kind") is not None:
+            return 0.0
+        return budget.estimate(by_name[task["scene"]["name"]], task).bytes
+
+    with _mapper(executor, min(workers, len(todo)), vtu, size, limit) as submit:
         sweep_ = _Sweep(scenes, submit, folder, progress)
         spectra = _Spectra(scenes, folder, sweep_.version)
         # each FEM reference that a task to compute reads is solved once, on the workers, before
