@@ -41,7 +41,8 @@ class VerdictRules:
     ref_ratio: float = 10.0     # an error must be this many times the reference's
     zero_order: float = 0.2     # |p| below this is not resolved from 0: the error is flat
     spread: float = 0.5         # pairwise orders in the window may differ by this much
-    decel: float = 0.1          # a fall of the pairwise orders beyond this is a deceleration
+    decel: float = 0.1          # a fall of the pairwise orders beyond this (per halving of h,
+                                # over at most one) is a deceleration
     floor_share: float = 0.5    # extrapolated floor / finest error: the floor dominates
     partial_share: float = 0.2  # ... a floor is in sight: not yet asymptotic
     settled: float = 0.5        # last pairwise order below this: the floor is reached
@@ -84,6 +85,17 @@ class OrderFit:
     floor: float
     n_levels: int
     evidence: str = ""
+
+
+def _halvings(h) -> float:
+    """How many halvings of h separate the first and the last pairwise order of the levels
+    ``h`` (each order placed at the geometric centre of its two levels): 1 for three levels
+    refined by 2, 0.5 for three refined by sqrt(2). Towards a floor F, E = F + C h^q, the
+    pairwise order is q g, g = C h^q / E the share of E that is not F, and it changes by
+    q^2 g (1 - g) per unit of ln h: over a shorter span of h the same deceleration makes a
+    smaller fall."""
+    h = np.asarray(h, float)
+    return float(np.log(np.sqrt(h[0] * h[1]) / np.sqrt(h[-2] * h[-1])) / np.log(2.0))
 
 
 def pairwise_orders(h, err) -> np.ndarray:
@@ -369,8 +381,9 @@ def classify(h, err, roundoff=None, ref_err=None, rules: VerdictRules | None = N
         if share > rules.floor_share and settled:
             return at_floor(floor, f"the growth levels off ({share:.0%} of a plateau)")
         return fit("not-asymptotic", "the growth stops at the finest level")
-    recent = pw[-min(3, len(pw)):]
-    decelerating = recent[0] - recent[-1] > rules.decel
+    k = min(3, len(pw))
+    recent = pw[-k:]
+    decelerating = recent[0] - recent[-1] > rules.decel * min(1.0, _halvings(h[-k - 1:]))
     if decelerating and share > rules.floor_share and settled:
         return at_floor(floor, f"heading for a floor ({share:.0%} of the finest error)")
     if decelerating and share > rules.partial_share:

@@ -78,6 +78,33 @@ def test_power_plus_floor(h, share, verdict):
     assert verdicts(h, lambda h: (h / h[0]) ** 2 + share) == {verdict}
 
 
+H_FINE = 0.1 * 2.0 ** (-np.arange(4) / 4)      # refined by 2^(1/4): a quarter halving a step
+
+
+def test_a_floor_is_seen_on_finely_spaced_levels_too():
+    """The audit's case: Takeda's corrected divergence on a 2-D two-scale channel (eps = 2 h^2,
+    h = 0.1 ... 0.0595), pairwise 0.34, 0.30, 0.24 with an extrapolated floor of 85 % of the
+    finest error, was 'consistent, p = 0.27': a fall of 0.10 over half a halving of h is the
+    deceleration that 0.2 over one would be."""
+    e = np.array([0.2285068, 0.21535122, 0.20450769, 0.19611349])
+    fit = classify([0.1, 0.0841, 0.0707, 0.0595], e)
+    assert fit.verdict == "flat" and "heading for a floor" in fit.evidence
+
+
+@pytest.mark.parametrize("floor,verdict", [(0.0, "consistent"), (1e-4, "consistent"),
+                                           (0.5, "not-asymptotic"), (1.0, "flat"),
+                                           (2.0, "flat")])
+def test_the_floor_rule_does_not_depend_on_the_refinement_ratio(floor, verdict):
+    """E = h/h0 + F on levels refined by 2^(1/4): no floor (or one below the resolution) stays
+    a consistent first order; one that is about half of the finest error is in sight, and one
+    that is most of it is a floor, as on levels refined by 2 (the rule before read all three
+    as 'consistent', p = 0.59, 0.44, 0.28)."""
+    fit = classify(H_FINE, H_FINE / H_FINE[0] + floor)
+    assert fit.verdict == verdict
+    if verdict == "consistent":
+        assert fit.order == pytest.approx(1.0, abs=0.01)
+
+
 def test_a_plateau_approached_from_below_is_a_floor():
     """E = F - C h^q, the smoothing error shrinking under a lattice floor of the other sign
     (the periodic control at a fixed h/eps): the growth levels off onto F."""
