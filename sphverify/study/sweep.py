@@ -333,8 +333,25 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
         pool.shutdown()
 
 
+@dataclass
+class _Batch:
+    """Tasks given to a sweep at once: per task its cache key and rows (from the task cache, or
+    once it is finished), and the futures of the tasks computed, by index."""
+
+    todo: list[dict]
+    keys: list
+    rows: list
+    futures: dict
+    serial: int = 0
+
+    def frame(self, scene: str | None = None) -> pd.DataFrame:
+        """The rows in task order; of the tasks of ``scene`` alone when it is given."""
+        return pd.DataFrame([r for t, rows in zip(self.todo, self.rows)
+                             if scene is None or t["scene"]["name"] == scene for r in rows])
+
+
 class _Sweep:
-    """The rounds of one run: each task's rows taken from the task cache when they are there,
+    """The tasks of one run: each task's rows taken from the task cache when they are there,
     computed otherwise (the longest first) and kept as soon as they are finished; progress
     reported as tasks end."""
 
@@ -346,6 +363,8 @@ class _Sweep:
         self.version = (taskcache.code_version(code_hash(), plugins.hashes())
                         if cache is not None else None)
         self.total = self.done = self.reused = 0
+        self.left: dict[tuple[int, int], str] = {}    # the unfinished tasks' labels, in order
+        self.batches = 0
 
     def label(self, task: dict) -> str:
         """A task as a progress line names it: scene, kernel, level, h (and role if not main)."""
@@ -370,7 +389,9 @@ class _Sweep:
         current = {"scene": sc.name, "scene_hash": scene_hash(task["scene"])}
         return [r | current for r in rows]
 
-    def __call__(self, todo: list[dict]) -> pd.DataFrame:
+    def start(self, todo: list[dict]) -> _Batch:
+        """Give ``todo`` to the executor: the rows of the tasks in the task cache taken from it,
+        the others submitted, the longest first (:meth:`finish` takes their rows)."""
         names = plugins.given()
         todo = [t | {"plugins": names} for t in todo] if names else todo
         keys = [self._key(t) for t in todo]
@@ -383,28 +404,102 @@ class _Sweep:
         self.reused += len(todo) - len(missing)
         self.total += len(todo)
         self.done += len(todo) - len(missing)
-        labels = [self.label(todo[i]) for i in missing]
-        left = set(range(len(missing)))
-        self._report(labels[0] if labels else "")
-
-        def finished(j: int, got: list[dict]) -> None:
-            i = missing[j]
-            if keys[i] is not None:
-                taskcache.store(self.cache, keys[i], got)
-            self.done += 1
-            left.discard(j)
-            self._report(labels[min(left)] if left else "")
-
+        self.batches += 1
+        batch = _Batch(todo, keys, rows, {}, self.batches)
+        self.left.update({(batch.serial, i): self.label(todo[i]) for i in missing})
+        self._report()
         work = {i: _work(self.scenes[todo[i]["scene"]["name"]], todo[i],
                          self.volumes[todo[i]["scene"]["name"]]) for i in missing}
-        futures = {i: self.submit(todo[i]) for i in sorted(missing, key=work.get, reverse=True)}
-        for i, got in zip(missing, _gathered([futures[i] for i in missing], finished)):
-            rows[i] = got
-        return pd.DataFrame([r for task_rows in rows for r in task_rows])
+        batch.futures = {i: self.submit(todo[i])
+                         for i in sorted(missing, key=work.get, reverse=True)}
+        return batch
 
-    def _report(self, at_hand: str) -> None:
+    def finish(self, batch: _Batch, i: int, got: list[dict]) -> None:
+        """Task ``i`` of ``batch`` has finished with the rows ``got``: keep them."""
+        if batch.keys[i] is not None:
+            taskcache.store(self.cache, batch.keys[i], got)
+        batch.rows[i] = got
+        self.done += 1
+        self.left.pop((batch.serial, i))
+        self._report()
+
+    def _report(self) -> None:
         if self.progress is not None:
-            self.progress(self.done, self.total, at_hand)
+            self.progress(self.done, self.total, next(iter(self.left.values()), ""))
+
+
+class _Rounds:
+    """Each scene's rounds -- its cases, then the companion measurements its flat cases need
+    (``rounds.companion_tasks``), then its two-scale map (``twoscale.map_tasks``) -- each
+    started as soon as the round before it is in *for that scene*. A barrier per round across
+    the run had left a worker idle behind the longest task of every round, while the other
+    scenes' next rounds were ready. The rows come out as the barriers gave them: every case,
+    then the companions by scene name (and kernel), then the maps in scene order."""
+
+    def __init__(self, scenes: list[Scene], sweep_: _Sweep):
+        self.scenes, self.sweep = scenes, sweep_
+        self.by_name = {sc.name: sc for sc in scenes}
+        self.pending: dict = {}          # future -> (batch, index, scene name), submitted order
+        self.left = {sc.name: 0 for sc in scenes}     # a scene's unfinished tasks of its round
+        self.later: dict[str, list[_Batch]] = {sc.name: [] for sc in scenes}
+        self.orders: dict[str, pd.DataFrame] = {}
+
+    def run(self, todo: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """All rounds of ``todo`` (the cases): (results, orders); the orders of the cases and
+        companions."""
+        self.main = self.sweep.start(todo)
+        self._track(self.main, [t["scene"]["name"] for t in self.main.todo])
+        for sc in self.scenes:
+            if self.left[sc.name] == 0:
+                self._advance(sc.name)
+        while self.pending:
+            for f in self._finished():
+                batch, i, name = self.pending.pop(f)
+                self.sweep.finish(batch, i, f.result())
+                self.left[name] -= 1
+                if self.left[name] == 0:
+                    self._advance(name)
+        companions = [self.later[name][0] for name in sorted(self.later)]
+        results = pd.concat([self.main.frame()] + [b.frame() for b in companions if b.todo],
+                            ignore_index=True)
+        orders = analysis.orders_table(results)
+        maps = [b.frame() for sc in self.scenes for b in self.later[sc.name][1:] if b.todo]
+        return pd.concat([results, *maps], ignore_index=True), orders
+
+    def _track(self, batch: _Batch, names: list[str]) -> None:
+        for i, f in batch.futures.items():
+            self.pending[f] = (batch, i, names[i])
+            self.left[names[i]] += 1
+
+    def _finished(self) -> list:
+        """The pending futures that have finished, in the order they were submitted; of a
+        serial run's (:class:`_Deferred`), the first in task order, run now."""
+        futures = list(self.pending)
+        if isinstance(futures[0], _Deferred):
+            return [min(futures, key=lambda f: (self.pending[f][0].serial, self.pending[f][1]))]
+        done, _ = wait(futures, return_when=FIRST_COMPLETED)
+        return [f for f in futures if f in done]
+
+    def _advance(self, name: str) -> None:
+        """``name``'s round is in: start its next one (none after the map)."""
+        sc, later = self.by_name[name], self.later[name]
+        if len(later) == 2:
+            return
+        own = [self.main.frame(name)] + [b.frame() for b in later if b.todo]
+        cases = pd.concat(own, ignore_index=True)
+        if not later or later[0].todo:          # the companions change the orders
+            self.orders[name] = analysis.orders_table(cases)
+        if not later:
+            todo = companion_tasks([sc], cases, self.orders[name])
+        else:
+            todo = (twoscale.map_tasks(sc, cases, self.orders[name],
+                                       get_kernel(sc.kernels[0]).support)
+                    if sc.two_scale else [])
+        batch = self.sweep.start(todo)
+        later.append(batch)
+        self._track(batch, [name] * len(todo))
+        if self.left[name] == 0:
+            self._advance(name)
 
 
 def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
@@ -425,8 +520,9 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
     fit in ``max_memory`` together, each charged its own estimate. The FEM references are solved
     first, each once; the cases of every scene are measured next, the longest task first; the
     flat ones that need a companion measurement to be told apart (a discretisation floor from
-    an inconsistency) get it in a second round, the two-scale maps in a third, and the verdicts
-    are given on everything. The operator spectra (and heat runs) of the scenes that ask for them
+    an inconsistency) get it in a second round, the two-scale maps in a third -- each scene's
+    next round as soon as its own is in (:class:`_Rounds`) -- and the verdicts are given on
+    everything. The operator spectra (and heat runs) of the scenes that ask for them
     (sphverify.stability) depend on none of this: they are given to the workers right behind
     the references, and taken at the end."""
     scenes = scene if isinstance(scene, list) else [scene]
@@ -453,17 +549,7 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
                    for p in _problems([sc for sc in scenes if sc.name in busy])]
         spectra.start(submit)
         _gathered(solving, lambda i, result: None)
-        results = sweep_(todo)
-        orders = analysis.orders_table(results)
-        extra = companion_tasks(scenes, results, orders)
-        if extra:
-            results = pd.concat([results, sweep_(extra)], ignore_index=True)
-            orders = analysis.orders_table(results)
-        cells = [t for sc in scenes if sc.two_scale
-                 for t in twoscale.map_tasks(sc, results, orders,
-                                             get_kernel(sc.kernels[0]).support)]
-        if cells:
-            results = pd.concat([results, sweep_(cells)], ignore_index=True)
+        results, orders = _Rounds(scenes, sweep_).run(todo)
         spectra, heat = spectra.tables()
     provenance = results.groupby("scene")[["scene_hash", "code"]].first()
     orders = orders.join(provenance, on="scene")

@@ -1,0 +1,93 @@
+"""Each scene's rounds (cases, companions, map) start as soon as that scene's round before is in,
+not when every scene's is (sphverify.study.sweep._Rounds)."""
+
+from __future__ import annotations
+
+import queue
+import threading
+from concurrent.futures import Executor, Future
+
+import pandas as pd
+import tomllib
+from cli_scenes import TINY
+
+import sphverify as sv
+from sphverify.study import TIMINGS
+
+
+def _scene(name: str) -> sv.Scene:
+    return sv.scene_from_dict(tomllib.loads(TINY) | {"name": name})
+
+
+class _HoldingBack(Executor):
+    """One worker thread that runs the tasks in the order they come, except scene "b"'s cases:
+    those wait until a companion measurement has been submitted -- or, if none comes, until the
+    queue has been empty for ``patience`` seconds (as it is behind a barrier between rounds).
+    ``first_b_after_companion`` says which happened."""
+
+    def __init__(self, patience: float = 5.0):
+        self.tasks: queue.Queue = queue.Queue()
+        self.held: list = []
+        self.companion_submitted = threading.Event()
+        self.first_b_after_companion = None
+        self.patience = patience
+        threading.Thread(target=self._loop, daemon=True).start()
+
+    def submit(self, fn, *args, **kwargs):
+        task = args[0]
+        if task.get("role") == "companion":
+            self.companion_submitted.set()
+        future = Future()
+        self.tasks.put((future, fn, args))
+        return future
+
+    def _loop(self) -> None:
+        while True:
+            if self.held and self.companion_submitted.is_set():
+                item = self.held.pop(0)
+            else:
+                try:
+                    item = self.tasks.get(timeout=self.patience)
+                except queue.Empty:
+                    if not self.held:
+                        continue
+                    item = self.held.pop(0)
+                else:
+                    task = item[2][0]
+                    if (task["scene"]["name"] == "b" and task.get("role", "main") == "main"
+                            and not self.companion_submitted.is_set() and item not in self.held):
+                        self.held.append(item)
+                        continue
+            future, fn, args = item
+            if args[0]["scene"]["name"] == "b" and self.first_b_after_companion is None:
+                self.first_b_after_companion = self.companion_submitted.is_set()
+            try:
+                future.set_result(fn(*args))
+            except BaseException as e:
+                future.set_exception(e)
+
+
+def test_a_scene_s_companions_start_while_another_scene_s_cases_wait():
+    """Scene a's flat case (truncated interpolation) needs a companion; scene b's cases are held
+    back until one is submitted. With a barrier after the cases of every scene none would be,
+    and b would run only after the executor had sat idle."""
+    scenes = [_scene("a"), _scene("b")]
+    holding = _HoldingBack()
+    study = sv.run(scenes, executor=holding)
+    assert holding.first_b_after_companion is True
+    serial = sv.run(scenes)
+    strip = [c for c in TIMINGS if c in study.results]
+    pd.testing.assert_frame_equal(study.results.drop(columns=strip),
+                                  serial.results.drop(columns=strip))
+    pd.testing.assert_frame_equal(study.orders, serial.orders)
+
+
+def test_the_rows_come_out_cases_first_then_companions_by_scene_name():
+    """The row order a barrier per round gave: every scene's cases in task order, then the
+    companions by scene name (b's before c's, though c is listed first)."""
+    study = sv.run([_scene("c"), _scene("b")])
+    roles = list(study.results.role)
+    n_main = roles.count("main")
+    assert roles[:n_main] == ["main"] * n_main and set(roles[n_main:]) == {"companion"}
+    assert list(study.results.scene[:n_main].drop_duplicates()) == ["c", "b"]
+    assert list(study.results.scene[n_main:].drop_duplicates()) == ["b", "c"]
