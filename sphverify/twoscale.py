@@ -39,7 +39,9 @@ def _pairs(n: float, dim: int, radius: float, eps: float) -> float:
 def map_tasks(scene, results: pd.DataFrame, orders: pd.DataFrame, radius) -> list[dict]:
     """The tasks of the map of one scene on a box domain with walls, for its first kernel, for
     the band cases worth a map: on a fixed-ratio path those not consistent there; on a two-scale
-    path every band case (the map's columns are fixed-ratio paths of their own)."""
+    path every band case (the map's columns are fixed-ratio paths of their own). No companion
+    measurement changes the choice (it turns a floor into saturated, inconsistent or flat, never
+    consistent: docs/verdicts.md), so the run starts a map beside its scene's companions."""
     kernel = scene.kernels[0]
     band = orders[(orders.scene == scene.name) & (orders.kernel == kernel)
                   & (orders.level == "discrete") & (orders.region == "band")

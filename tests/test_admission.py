@@ -66,3 +66,24 @@ def test_a_task_that_fails_fails_its_future_and_the_rest_run():
         with pytest.raises(ValueError, match="task failed"):
             bad.result(timeout=30)
         assert good.result(timeout=30) == 1
+
+
+def test_the_waiting_task_of_most_work_starts_first():
+    """One slot, busy: the tasks waiting behind it start by their work, the largest first, a
+    task admitted without work before them all, and equals in the order they came."""
+    started, release = [], threading.Event()
+
+    def run(task):
+        started.append(task["id"])
+        if task["id"] == "busy":
+            release.wait(10)
+        return task["id"]
+
+    with ThreadPoolExecutor(1) as pool:
+        admit = Admission(lambda t: pool.submit(run, t), lambda t: 1, 10, 1)
+        futures = [admit({"id": "busy"}, 5.0)]
+        futures += [admit({"id": i}, w) for i, w in [(1, 1.0), (2, 3.0), (3, 2.0), (4, 3.0)]]
+        futures.append(admit({"id": "now"}))
+        release.set()
+        [f.result(timeout=30) for f in futures]
+    assert started == ["busy", "now", 2, 4, 3, 1]

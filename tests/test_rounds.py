@@ -91,3 +91,24 @@ def test_the_rows_come_out_cases_first_then_companions_by_scene_name():
     assert roles[:n_main] == ["main"] * n_main and set(roles[n_main:]) == {"companion"}
     assert list(study.results.scene[:n_main].drop_duplicates()) == ["c", "b"]
     assert list(study.results.scene[n_main:].drop_duplicates()) == ["b", "c"]
+
+
+def test_a_scene_s_map_is_chosen_without_its_companions():
+    """The map's cases are the band cases that are not consistent (on a fixed-ratio path): a
+    companion turns a flat case into saturated or inconsistent, never into consistent, so the
+    map starts beside the companions. TINY's companion changes a band verdict (truncated
+    interpolation, flat -> inconsistent) and the map's tasks stay the same."""
+    from sphverify import analysis, twoscale
+    from sphverify.kernels import get_kernel
+
+    d = tomllib.loads(TINY)
+    d["study"]["two_scale"] = True
+    scene = sv.scene_from_dict(d)
+    results = sv.run(scene).results
+    cases, measured = results[results.role == "main"], results[results.role != "map"]
+    before, after = analysis.orders_table(cases), analysis.orders_table(measured)
+    assert (before.verdict != after.verdict).any()
+    support = get_kernel(scene.kernels[0]).support
+    tasks = twoscale.map_tasks(scene, cases, before, support)
+    assert tasks and tasks == twoscale.map_tasks(scene, measured, after, support)
+    assert (results.role == "map").sum() > 0

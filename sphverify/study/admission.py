@@ -8,6 +8,8 @@ of it do not fit in 8 GiB, though it fits beside any other task of the suite but
 
 from __future__ import annotations
 
+import bisect
+import math
 import threading
 from concurrent.futures import Future
 
@@ -15,22 +17,29 @@ __all__ = ["Admission"]
 
 
 class Admission:
-    """``admit(task) -> Future``: the task is given to ``submit`` (an executor's submit) as
-    soon as it fits -- at most ``slots`` tasks running, and their ``size(task)`` bytes within
+    """``admit(task, work) -> Future``: the task is given to ``submit`` (an executor's submit)
+    as soon as it fits -- at most ``slots`` tasks running, and their ``size(task)`` bytes within
     ``limit`` together; a task alone always fits, so one larger than the limit runs by itself.
-    Waiting tasks start in the order they were admitted, the first one that fits first (a run
-    admits the longest first). The future admit returns ends as the task's does."""
+    Of the waiting tasks the one of most ``work`` that fits starts first, in the order they
+    were admitted among equals; a task admitted without ``work`` goes before every task with
+    one. Longest first over everything waiting: a scene's companion measurements, admitted
+    while other scenes' shorter cases still wait, start before those (the run's length is
+    that of its longest chain of tasks). The future admit returns ends as the task's does."""
 
     def __init__(self, submit, size, limit: float, slots: int):
         self._submit, self._size, self._limit, self._slots = submit, size, limit, slots
         self._lock = threading.Lock()
         self._held, self._running = 0.0, 0
-        self._waiting: list[tuple[dict, float, Future]] = []
+        self._waiting: list[tuple[tuple[float, int], dict, float, Future]] = []
+        self._admitted = 0
 
-    def __call__(self, task: dict) -> Future:
+    def __call__(self, task: dict, work: float = math.inf) -> Future:
         outer: Future = Future()
         with self._lock:
-            self._waiting.append((task, float(self._size(task)), outer))
+            self._admitted += 1
+            bisect.insort(self._waiting, ((-work, self._admitted), task,
+                                          float(self._size(task)), outer),
+                          key=lambda item: item[0])
         self._start()
         return outer
 
@@ -44,13 +53,13 @@ class Admission:
         with self._lock:
             chosen, waiting = [], []
             for item in self._waiting:
-                fits = self._fits(item[1])
+                fits = self._fits(item[2])
                 (chosen if fits else waiting).append(item)
                 if fits:
-                    self._held += item[1]
+                    self._held += item[2]
                     self._running += 1
             self._waiting = waiting
-        for task, size, outer in chosen:
+        for _, task, size, outer in chosen:
             try:
                 inner = self._submit(task)
             except BaseException as e:      # a broken or stopped pool: the run's error

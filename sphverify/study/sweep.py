@@ -119,9 +119,10 @@ def preflight(scenes: list[Scene], executor: str | Executor = "serial",
 
 
 class _Deferred:
-    """A serial run's future: the task runs here when its result is first asked for."""
+    """A serial run's future: the task runs here when its result is first asked for (in task
+    order: ``work`` is not used)."""
 
-    def __init__(self, task: dict):
+    def __init__(self, task: dict, work: float = math.inf):
         self._task, self._result = task, None
 
     def result(self):
@@ -297,9 +298,10 @@ def _worker_environment():
 @contextlib.contextmanager
 def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
             limit: float = math.inf):
-    """A function task -> its future on ``executor`` (:func:`_gathered` takes the results; a
-    serial run's tasks run there, one by one). A process pool runs as many tasks at once as
-    their ``size(task)`` bytes fit in ``limit`` together (``admission``). It lives for the
+    """A function ``submit(task, work)`` -> the task's future on ``executor`` (:func:`_gathered`
+    takes the results; a serial run's tasks run there, one by one). A process pool runs as many
+    tasks at once as their ``size(task)`` bytes fit in ``limit`` together, the waiting one of
+    most ``work`` first (``admission``); other executors take them as they come. It lives for the
     block (the study maps its rounds on it) and never outlives the run: on every way out -- an
     error, Ctrl-C, SIGTERM made an exception by the command line -- it is stopped before the
     exception goes on, and each worker exits by itself when its parent is gone. A worker that
@@ -309,7 +311,7 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
         yield _Deferred
         return
     if executor != "processes":
-        yield lambda task: executor.submit(_run_one, task)
+        yield lambda task, work=math.inf: executor.submit(_run_one, task)
         return
     # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
     with _worker_environment():
@@ -317,7 +319,7 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
         pool = ProcessPoolExecutor(workers, mp_context=spawn, initializer=_worker_start,
                                    initargs=(os.getpid(), vtu, spawn.Value("i", 0)))
 
-        def submit(task: dict):
+        def submit(task: dict, work: float = math.inf):
             with _sigint_blocked():
                 return pool.submit(_run_one, task)
 
@@ -410,7 +412,7 @@ class _Sweep:
         self._report()
         work = {i: _work(self.scenes[todo[i]["scene"]["name"]], todo[i],
                          self.volumes[todo[i]["scene"]["name"]]) for i in missing}
-        batch.futures = {i: self.submit(todo[i])
+        batch.futures = {i: self.submit(todo[i], work[i])
                          for i in sorted(missing, key=work.get, reverse=True)}
         return batch
 
@@ -429,47 +431,46 @@ class _Sweep:
 
 
 class _Rounds:
-    """Each scene's rounds -- its cases, then the companion measurements its flat cases need
-    (``rounds.companion_tasks``), then its two-scale map (``twoscale.map_tasks``) -- each
-    started as soon as the round before it is in *for that scene*. A barrier per round across
-    the run had left a worker idle behind the longest task of every round, while the other
-    scenes' next rounds were ready. The rows come out as the barriers gave them: every case,
-    then the companions by scene name (and kernel), then the maps in scene order."""
+    """Each scene's rounds: its cases; then, as soon as they are in *for that scene*, the
+    companion measurements its flat cases need (``rounds.companion_tasks``) together with its
+    two-scale map (``twoscale.map_tasks``, whose cases no companion can change). A barrier
+    per round across the run had left a worker idle behind the longest task of every round
+    while other scenes' next rounds were ready. The rows come out as the barriers gave them:
+    every case, then the companions by scene name (and kernel), then the maps in scene order."""
 
     def __init__(self, scenes: list[Scene], sweep_: _Sweep):
         self.scenes, self.sweep = scenes, sweep_
         self.by_name = {sc.name: sc for sc in scenes}
         self.pending: dict = {}          # future -> (batch, index, scene name), submitted order
-        self.left = {sc.name: 0 for sc in scenes}     # a scene's unfinished tasks of its round
-        self.later: dict[str, list[_Batch]] = {sc.name: [] for sc in scenes}
-        self.orders: dict[str, pd.DataFrame] = {}
+        self.left = {sc.name: 0 for sc in scenes}     # a scene's unfinished cases
+        self.later: dict[str, tuple[_Batch, _Batch]] = {}
 
     def run(self, todo: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
-        """All rounds of ``todo`` (the cases): (results, orders); the orders of the cases and
-        companions."""
+        """All rounds of ``todo`` (the cases): (results, the orders of the cases and
+        companions)."""
         self.main = self.sweep.start(todo)
-        self._track(self.main, [t["scene"]["name"] for t in self.main.todo])
+        names = [t["scene"]["name"] for t in self.main.todo]
+        for i, f in self.main.futures.items():
+            self.pending[f] = (self.main, i, names[i])
+            self.left[names[i]] += 1
         for sc in self.scenes:
             if self.left[sc.name] == 0:
-                self._advance(sc.name)
+                self._next(sc)
         while self.pending:
             for f in self._finished():
                 batch, i, name = self.pending.pop(f)
                 self.sweep.finish(batch, i, f.result())
-                self.left[name] -= 1
-                if self.left[name] == 0:
-                    self._advance(name)
+                if batch is self.main:
+                    self.left[name] -= 1
+                    if self.left[name] == 0:
+                        self._next(self.by_name[name])
         companions = [self.later[name][0] for name in sorted(self.later)]
         results = pd.concat([self.main.frame()] + [b.frame() for b in companions if b.todo],
                             ignore_index=True)
         orders = analysis.orders_table(results)
-        maps = [b.frame() for sc in self.scenes for b in self.later[sc.name][1:] if b.todo]
-        return pd.concat([results, *maps], ignore_index=True), orders
-
-    def _track(self, batch: _Batch, names: list[str]) -> None:
-        for i, f in batch.futures.items():
-            self.pending[f] = (batch, i, names[i])
-            self.left[names[i]] += 1
+        maps = [self.later[sc.name][1] for sc in self.scenes]
+        return pd.concat([results] + [b.frame() for b in maps if b.todo],
+                         ignore_index=True), orders
 
     def _finished(self) -> list:
         """The pending futures that have finished, in the order they were submitted; of a
@@ -480,26 +481,17 @@ class _Rounds:
         done, _ = wait(futures, return_when=FIRST_COMPLETED)
         return [f for f in futures if f in done]
 
-    def _advance(self, name: str) -> None:
-        """``name``'s round is in: start its next one (none after the map)."""
-        sc, later = self.by_name[name], self.later[name]
-        if len(later) == 2:
-            return
-        own = [self.main.frame(name)] + [b.frame() for b in later if b.todo]
-        cases = pd.concat(own, ignore_index=True)
-        if not later or later[0].todo:          # the companions change the orders
-            self.orders[name] = analysis.orders_table(cases)
-        if not later:
-            todo = companion_tasks([sc], cases, self.orders[name])
-        else:
-            todo = (twoscale.map_tasks(sc, cases, self.orders[name],
-                                       get_kernel(sc.kernels[0]).support)
-                    if sc.two_scale else [])
-        batch = self.sweep.start(todo)
-        later.append(batch)
-        self._track(batch, [name] * len(todo))
-        if self.left[name] == 0:
-            self._advance(name)
+    def _next(self, sc: Scene) -> None:
+        """``sc``'s cases are in: start its companions and its map."""
+        cases = self.main.frame(sc.name)
+        orders = analysis.orders_table(cases)
+        cells = (twoscale.map_tasks(sc, cases, orders, get_kernel(sc.kernels[0]).support)
+                 if sc.two_scale else [])
+        self.later[sc.name] = tuple(self.sweep.start(todo) for todo in
+                                    (companion_tasks([sc], cases, orders), cells))
+        for batch in self.later[sc.name]:
+            for i, f in batch.futures.items():
+                self.pending[f] = (batch, i, sc.name)
 
 
 def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
