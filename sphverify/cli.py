@@ -270,13 +270,22 @@ def _list() -> int:
     return 0
 
 
+BENCH_SMALLEST = 100   # particles of the smallest benchmark size
+
+
 def _bench(json_path: str | None, sizes: str, out: str) -> int:
     from . import bench
+    from .scene import MAX_PARTICLES
 
     try:
         values = [int(float(s)) for s in sizes.split(",")]
-    except ValueError:
+    except (ValueError, OverflowError):
         raise UsageError(f"--sizes: expected numbers like 1e4,1e5, got '{sizes}'") from None
+    for n in values:   # fewer than 10 x 10 particles time the calls, not the loops; below
+        # 2 x 2 no pair is left (a traceback until this check)
+        if not BENCH_SMALLEST <= n <= MAX_PARTICLES:
+            raise UsageError(f"--sizes: {n} particles is outside {BENCH_SMALLEST} ... "
+                             f"{MAX_PARTICLES:.0e} (the largest level a scene may have)")
     result = bench.run(values, keep_freed_memory=True)   # this process ends with it
     text = bench.markdown(result)
     Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -61,6 +61,9 @@ def test_bad_scene_is_one_line_and_exit_2(tmp_path, capsys, text, message):
     (["--bogus"], "unrecognized arguments"),
     (["gate", "--results", "/nonexistent"], "no orders.csv"),
     (["bench", "--sizes", "many"], "--sizes"),
+    (["bench", "--sizes", "0"], "outside 100"),          # a traceback until a 1 x 1 lattice
+    (["bench", "--sizes", "1e4,1e9"], "outside 100"),    # ran out of memory
+    (["bench", "--sizes", "inf"], "--sizes"),
 ])
 def test_bad_command_line_is_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
