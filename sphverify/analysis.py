@@ -375,15 +375,21 @@ def classify(h, err, roundoff=None, ref_err=None, rules: VerdictRules | None = N
     floor = floor_estimate(h, err)
     share = floor_share(floor, err[-1])
     settled = abs(pw[-1]) < rules.settled
-    if p < 0:
-        if pw[-1] <= -rules.zero_order:
-            return fit("divergent")
-        if share > rules.floor_share and settled:
-            return at_floor(floor, f"the growth levels off ({share:.0%} of a plateau)")
-        return fit("not-asymptotic", "the growth stops at the finest level")
     k = min(3, len(pw))
     recent = pw[-k:]
-    decelerating = recent[0] - recent[-1] > rules.decel * min(1.0, _halvings(h[-k - 1:]))
+    step = rules.decel * min(1.0, _halvings(h[-k - 1:]))
+    if p < 0:
+        growing = pw[-1] <= -rules.zero_order
+        levelling = recent[-1] - recent[0] > step       # the growth slows down
+        if (levelling or not growing) and share > rules.floor_share and settled:
+            return at_floor(floor, f"the growth levels off ({share:.0%} of a plateau)")
+        if levelling and share > rules.partial_share:
+            return fit("not-asymptotic", f"the growth slows towards a plateau of {floor:.3g} "
+                                         f"({share:.0%} of the finest error)")
+        if growing:
+            return fit("divergent")
+        return fit("not-asymptotic", "the growth stops at the finest level")
+    decelerating = recent[0] - recent[-1] > step
     if decelerating and share > rules.floor_share and settled:
         return at_floor(floor, f"heading for a floor ({share:.0%} of the finest error)")
     if decelerating and share > rules.partial_share:

@@ -105,6 +105,27 @@ def test_the_floor_rule_does_not_depend_on_the_refinement_ratio(floor, verdict):
         assert fit.order == pytest.approx(1.0, abs=0.01)
 
 
+def test_growth_that_levels_off_onto_a_plateau_is_a_floor_not_a_divergence():
+    """E = 1 - 0.8 (h/h0)^0.5 rises onto 1 (pairwise -1.12, -0.47, -0.26): it was 'divergent'
+    because its last pairwise order was still below -0.2; the growth slows and the plateau is
+    78 % of the finest error, as a fall onto a floor is read (rule 8). The audit's case: the
+    Morris 1997 ghosts' divergence on a 2-D two-scale channel, pairwise -0.48, -0.37, -0.31 on
+    levels refined by 2^(1/4), an O(1) error by docs/theory.md §4.17."""
+    fit = classify(H4, 1.0 - 0.8 * (H4 / H4[0]) ** 0.5)
+    assert fit.verdict == "flat" and "levels off" in fit.evidence
+    assert fit.floor == pytest.approx(1.0, rel=1e-9)
+    fit = classify([0.1, 0.0841, 0.0707, 0.0595], [1.6878663, 1.8346744, 1.9573677, 2.0664695])
+    assert fit.verdict == "flat" and "levels off" in fit.evidence
+
+
+@pytest.mark.parametrize("make", [lambda h: 0.7 / h + 3.0, lambda h: 0.7 / h - 3.0,
+                                  lambda h: 0.05 * h**-0.3],
+                         ids=["1/h + c", "1/h - c", "h^-0.3"])
+def test_a_growth_that_does_not_slow_stays_divergent(make):
+    """Growth towards a power of h (from above or below) and a slow pure power: divergent."""
+    assert verdicts(H4, make) == {"divergent"}
+
+
 def test_a_plateau_approached_from_below_is_a_floor():
     """E = F - C h^q, the smoothing error shrinking under a lattice floor of the other sign
     (the periodic control at a fixed h/eps): the growth levels off onto F."""
