@@ -512,11 +512,10 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
     fit in ``max_memory`` together, each charged its own estimate. The FEM references are solved
     first, each once; the cases of every scene are measured next, the longest task first; the
     flat ones that need a companion measurement to be told apart (a discretisation floor from
-    an inconsistency) get it in a second round, the two-scale maps in a third -- each scene's
-    next round as soon as its own is in (:class:`_Rounds`) -- and the verdicts are given on
-    everything. The operator spectra (and heat runs) of the scenes that ask for them
-    (sphverify.stability) depend on none of this: they are given to the workers right behind
-    the references, and taken at the end."""
+    an inconsistency) get it, beside the scene's two-scale map, as soon as that scene's cases
+    are in (:class:`_Rounds`), and the verdicts are given on everything. The operator spectra
+    (and heat runs) of the scenes that ask for them (sphverify.stability) depend on none of
+    this: they are given to the workers right behind the references, and taken at the end."""
     scenes = scene if isinstance(scene, list) else [scene]
     executor = _executor_of(executor)
     workers, limit = preflight(scenes, executor, max_memory)
