@@ -1,5 +1,6 @@
-"""Each scene's rounds (cases, companions, map) start as soon as that scene's round before is in,
-not when every scene's is (sphverify.study.sweep._Rounds)."""
+"""A run on an executor (sphverify.study.sweep): each scene's rounds (cases, companions, map) start
+as soon as that scene's cases are in, not when every scene's are; each task names the code of the
+run, and a worker with other code refuses it."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import threading
 from concurrent.futures import Executor, Future
 
 import pandas as pd
+import pytest
 import tomllib
 from cli_scenes import TINY
 
@@ -112,3 +114,36 @@ def test_a_scene_s_map_is_chosen_without_its_companions():
     tasks = twoscale.map_tasks(scene, cases, before, support)
     assert tasks and tasks == twoscale.map_tasks(scene, measured, after, support)
     assert (results.role == "map").sum() > 0
+
+
+class _Recording(Executor):
+    """Runs each task here at once and keeps what it was given."""
+
+    def __init__(self):
+        self.tasks: list[dict] = []
+
+    def submit(self, fn, *args, **kwargs):
+        self.tasks.append(args[0])
+        future = Future()
+        future.set_result(fn(*args))
+        return future
+
+
+def test_every_task_names_the_code_of_the_run():
+    from sphverify.provenance import code_hash
+
+    recording = _Recording()
+    study = sv.run(_scene("a"), executor=recording)
+    assert recording.tasks and {t["code"] for t in recording.tasks} == {code_hash()}
+    assert set(study.results.code) == {code_hash()}
+
+
+def test_a_worker_with_other_code_refuses_the_task():
+    """A worker whose package files differ from the run's (edited during the run, or another
+    copy on a cluster) would label another code's numbers with its hash, or keep them in the
+    task cache under the run's."""
+    from sphverify.study.sweep import RunError, _run_one
+
+    task = {"kind": "reference", "problem": {}, "code": "0.0.0+000000000000"}
+    with pytest.raises(RunError, match="other code"):
+        _run_one(task)

@@ -64,9 +64,12 @@ def _watch_parent(parent: int, vtu: str | None) -> None:
 
 
 def _worker_start(parent: int, vtu: str | None, started) -> None:
-    """A worker's start: Ctrl-C left to the parent, the parent watched, numba on one thread and
-    warmed up -- the odd-numbered workers (``started``, a shared count) in reverse order, so
-    that on an empty cache two workers compile the loops once between them, not twice."""
+    """A worker's start: the code it runs named (``code_hash``, of the files as they are now,
+    not when its first task comes), Ctrl-C left to the parent, the parent watched, numba on one
+    thread and warmed up -- the odd-numbered workers (``started``, a shared count) in reverse
+    order, so that on an empty cache two workers compile the loops once between them, not
+    twice."""
+    code_hash()
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # started with it blocked: _sigint_blocked
     threading.Thread(target=_watch_parent, args=(parent, vtu), daemon=True).start()
     with started.get_lock():
@@ -243,7 +246,15 @@ def _run_one(task: dict):
     by 1e-7 of themselves, its reference-error estimate by 4e-5, between one and two threads).
     And speed: with two BLAS threads in each of two workers, a stability task (dense
     eigenvalues, LU factors) took 98.6 s beside another busy process against 51.6 s on one
-    thread (hard-curved-wall, finest level)."""
+    thread (hard-curved-wall, finest level).
+
+    A task names the code of the run that made it (``"code"``, the parent's ``code_hash``); a
+    worker whose own differs refuses it: its rows would carry its hash, or be kept in the task
+    cache under the run's, for numbers another code made."""
+    if task.get("code", code_hash()) != code_hash():
+        raise RunError(f"a worker runs other code ({code_hash()}) than the run "
+                       f"({task['code']}): the package's files changed while it ran, or the "
+                       "worker has another copy of them; run again")
     with threadpool_limits(1):
         if task.get("kind") == "reference":
             from ..references.fem import ReferenceProblem, solve_reference
@@ -310,8 +321,9 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
         warm_up()
         yield _Deferred
         return
+    code = {"code": code_hash()}       # each task names the code it is meant for (_run_one)
     if executor != "processes":
-        yield lambda task, work=math.inf: executor.submit(_run_one, task)
+        yield lambda task, work=math.inf: executor.submit(_run_one, task | code)
         return
     # spawn, not fork: a forked child of a process that ran numba's OpenMP code aborts
     with _worker_environment():
@@ -321,7 +333,7 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
 
         def submit(task: dict, work: float = math.inf):
             with _sigint_blocked():
-                return pool.submit(_run_one, task)
+                return pool.submit(_run_one, task | code)
 
         try:
             yield submit if size is None else Admission(submit, size, limit, workers)
@@ -516,6 +528,7 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
     are in (:class:`_Rounds`), and the verdicts are given on everything. The operator spectra
     (and heat runs) of the scenes that ask for them (sphverify.stability) depend on none of
     this: they are given to the workers right behind the references, and taken at the end."""
+    code_hash()       # the code of this run: the files as they are when it starts
     scenes = scene if isinstance(scene, list) else [scene]
     executor = _executor_of(executor)
     workers, limit = preflight(scenes, executor, max_memory)
