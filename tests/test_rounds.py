@@ -33,7 +33,11 @@ class _HoldingBack(Executor):
         self.companion_submitted = threading.Event()
         self.first_b_after_companion = None
         self.patience = patience
+        self.stopped = threading.Event()
         threading.Thread(target=self._loop, daemon=True).start()
+
+    def shutdown(self, wait=True, *, cancel_futures=False):
+        self.stopped.set()
 
     def submit(self, fn, *args, **kwargs):
         task = args[0]
@@ -44,7 +48,7 @@ class _HoldingBack(Executor):
         return future
 
     def _loop(self) -> None:
-        while True:
+        while not self.stopped.is_set():
             if self.held and self.companion_submitted.is_set():
                 item = self.held.pop(0)
             else:
@@ -76,6 +80,7 @@ def test_a_scene_s_companions_start_while_another_scene_s_cases_wait():
     scenes = [_scene("a"), _scene("b")]
     holding = _HoldingBack()
     study = sv.run(scenes, executor=holding)
+    holding.shutdown()
     assert holding.first_b_after_companion is True
     serial = sv.run(scenes)
     strip = [c for c in TIMINGS if c in study.results]
