@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -68,7 +69,7 @@ def _count(text: str) -> int:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number of unknowns, got '{text}'") from None
-    if not (value >= 1 and value == int(value)):
+    if not (math.isfinite(value) and value >= 1 and value == int(value)):
         raise argparse.ArgumentTypeError(f"expected a positive whole number, got '{text}'")
     return int(value)
 
@@ -106,6 +107,7 @@ def _run(scene_names: list[str], out: str, args) -> int:
     expected = library.expected()
     exps = load_expected(expected) if expected.exists() else None
     check_output(out, folders=("figures", "vtu"), files=("results.csv", "orders.csv", "report.md"))
+    check_output(cachedir.root(), label="the cache folder")   # the references go there always
     staging = temp_dir(out, "vtu") if args.vtu else None
     try:
         with executors.connect(args.executor, args.scheduler) as executor, \
@@ -232,6 +234,8 @@ def _cache(clear: bool) -> int:
     from . import taskcache
     from .references.refcache import cache_clear, cache_list, default_dir
 
+    if cachedir.root().exists() and not cachedir.root().is_dir():
+        raise PathError(f"the cache folder {cachedir.root()}: is a file, not a folder")
     tasks = cachedir.tasks()
     if clear:
         print(f"removed {taskcache.clear(tasks)} cached task(s) from {tasks}")
@@ -286,6 +290,9 @@ def _bench(json_path: str | None, sizes: str, out: str) -> int:
         if not BENCH_SMALLEST <= n <= MAX_PARTICLES:
             raise UsageError(f"--sizes: {n} particles is outside {BENCH_SMALLEST} ... "
                              f"{MAX_PARTICLES:.0e} (the largest level a scene may have)")
+    check_output(Path(out).parent, files=(Path(out).name,))   # before minutes of timing
+    if json_path:
+        check_file(json_path)
     result = bench.run(values, keep_freed_memory=True)   # this process ends with it
     text = bench.markdown(result)
     Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -159,13 +159,14 @@ def _entry(entry, where: str) -> Expectation:
 
 
 def _text(path: Path, max_bytes: int, what: str) -> str:
-    """The text of a bounded regular file; every problem one GateError line."""
+    """The text of a bounded regular file (UTF-8, a leading byte-order mark dropped); every
+    problem one GateError line."""
     try:
         data = read_bounded(path, max_bytes, what)
     except PathError as e:
         raise GateError(str(e)) from None
     try:
-        text = data.decode("utf-8")
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise GateError(f"{path}: the {what} is not UTF-8 text") from None
     if "\0" in text:

@@ -72,6 +72,7 @@ def read_bounded(path: str | Path, max_bytes: int, what: str) -> bytes:
     else — a missing path, a folder, a device such as /dev/zero, a FIFO (never opened, so never
     waited on), a file that is too large (never read whole)."""
     path = Path(path)
+    a = "an" if what[:1] in "aeiou" else "a"
     try:
         info = path.stat()
     except FileNotFoundError:
@@ -79,11 +80,11 @@ def read_bounded(path: str | Path, max_bytes: int, what: str) -> bytes:
     except OSError as e:
         raise PathError(f"{path}: cannot read the {what} ({e.strerror})") from None
     if stat.S_ISDIR(info.st_mode):
-        raise PathError(f"{path}: is a folder, not a {what}")
+        raise PathError(f"{path}: is a folder, not {a} {what}")
     if not stat.S_ISREG(info.st_mode):
-        raise PathError(f"{path}: not a regular file (a device, FIFO or socket), not a {what}")
+        raise PathError(f"{path}: not a regular file (a device, FIFO or socket), not {a} {what}")
     if info.st_size > max_bytes:
-        raise PathError(f"{path}: {info.st_size / 1e6:.3g} MB, larger than a {what} can be "
+        raise PathError(f"{path}: {info.st_size / 1e6:.3g} MB, larger than {a} {what} can be "
                         f"(limit {max_bytes / 1e6:g} MB)")
     try:
         with open(path, "rb") as f:
@@ -95,36 +96,36 @@ def read_bounded(path: str | Path, max_bytes: int, what: str) -> bytes:
     return data
 
 
-def check_output(out: str | Path, folders: tuple[str, ...] = (), files: tuple[str, ...] = ()
-                 ) -> Path:
+def check_output(out: str | Path, folders: tuple[str, ...] = (), files: tuple[str, ...] = (),
+                 label: str = "--out") -> Path:
     """Refuse, in one PathError line, an output folder a run could not write to the end: an
     existing file, a place under /proc, /sys or /dev, a folder (or the nearest existing folder
     above it) that is not writable; and inside it, an entry the run replaces that is of the
     wrong kind — one of ``folders`` that is a file or a symbolic link (a link would lead the
-    clean-up outside the folder), one of ``files`` that is a folder. Returns the resolved path;
-    nothing is created."""
+    clean-up outside the folder), one of ``files`` that is a folder. ``label`` names the folder
+    in the message (the option that gave it). Returns the resolved path; nothing is created."""
     given = Path(out)
     path = given.resolve()
     if any(path == Path(s) or Path(s) in path.parents for s in _SYSTEM):
-        raise PathError(f"--out {given}: a system folder ({path}), not a place for results")
+        raise PathError(f"{label} {given}: a system folder ({path}), not a place for results")
     if path.exists() and not path.is_dir():
-        raise PathError(f"--out {given}: is a file, not a folder")
+        raise PathError(f"{label} {given}: is a file, not a folder")
     probe = path
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir():
-        raise PathError(f"--out {given}: {probe} is a file, not a folder")
+        raise PathError(f"{label} {given}: {probe} is a file, not a folder")
     parent = path.parent if path.exists() else probe
     for place in dict.fromkeys((path if path.exists() else probe, parent)):
         if not os.access(place, os.W_OK | os.X_OK):
-            raise PathError(f"--out {given}: cannot write to {place}")
+            raise PathError(f"{label} {given}: cannot write to {place}")
     for name in folders:
         p = path / name
         if p.is_symlink() or (p.exists() and not p.is_dir()):
-            raise PathError(f"--out {given}: {p} is not a plain folder (a file or a link)")
+            raise PathError(f"{label} {given}: {p} is not a plain folder (a file or a link)")
     for name in files:
         if (path / name).is_dir():
-            raise PathError(f"--out {given}: {path / name} is a folder, not a file")
+            raise PathError(f"{label} {given}: {path / name} is a folder, not a file")
     return path
 
 

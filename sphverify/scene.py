@@ -388,7 +388,10 @@ def _operators(names: list, has_u: bool, has_v: bool) -> list[tuple[str, str]]:
     for i, name in enumerate(names):
         if not isinstance(name, str):
             fail(f"study.operators[{i}]", f"expected a string, got {name!r}")
-        op, _, variant = name.partition("/")
+        op, slash, variant = name.partition("/")
+        if slash and not variant:
+            fail(f"study.operators[{i}]", f"'{name}': no variant after '/' (name the operator "
+                                           f"alone for its family's variants)")
         if op not in known:
             fail(f"study.operators[{i}]", f"unknown operator '{op}' (valid: {', '.join(known)})")
         forms = [operators.OPERATORS[k] for k in sorted(operators.OPERATORS) if k[0] == op]
@@ -595,10 +598,11 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
 
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file; every problem is one SceneError line. The file must be a
-    regular file of at most MAX_SCENE_BYTES (a folder, a device or a FIFO is refused unread)."""
+    regular file of at most MAX_SCENE_BYTES (a folder, a device or a FIFO is refused unread),
+    UTF-8 text, with or without the byte-order mark that some Windows editors write."""
     path = Path(path)
     try:
-        text = read_bounded(path, MAX_SCENE_BYTES, "scene file").decode("utf-8")
+        text = read_bounded(path, MAX_SCENE_BYTES, "scene file").decode("utf-8-sig")
         data = tomllib.loads(text)
     except PathError as e:
         raise SceneError(str(e)) from None

@@ -32,6 +32,8 @@ BAD = [
     (GOOD.replace('"shepard"]', '"mirror"]'), "unknown treatment 'mirror'"),
     (GOOD.replace('"gradient/corrected"', '"gradient/fancy"'), "unknown variant 'fancy'"),
     (GOOD.replace('"gradient/corrected"', '"curl"'), "unknown operator 'curl'"),
+    # ran the gradient family as if no '/' were there
+    (GOOD.replace('"gradient/corrected"', '"gradient/"'), "no variant after '/'"),
     (GOOD.replace("h_over_eps = 4.0", "h_over_eps = 0.5"), "smaller than the particle spacing"),
     (GOOD.replace('u = "exp(0.9*x) + sin(2*x + 0.3)"', 'u = "__import__(\'os\')"'), "field.u"),
     (GOOD.replace('"gradient/corrected"', '"divergence"'), "needs a vector field v"),
@@ -64,11 +66,39 @@ def test_bad_scene_is_one_line_and_exit_2(tmp_path, capsys, text, message):
     (["bench", "--sizes", "0"], "outside 100"),          # a traceback until a 1 x 1 lattice
     (["bench", "--sizes", "1e4,1e9"], "outside 100"),    # ran out of memory
     (["bench", "--sizes", "inf"], "--sizes"),
+    (["bench", "--sizes", "1000", "--json", "/proc/x.json"], "a system path"),   # after the
+    (["bench", "--sizes", "1000", "--json", "/no/such/dir/x.json"], "no folder"),  # timing
+    (["run", "periodic-1d", "--max-dofs", "1e400"], "positive whole number"),    # OverflowError
 ])
 def test_bad_command_line_is_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+HOLDS = """[[expect]]
+scene = "tiny"
+operator = "interpolation"
+treatment = "truncation"
+region = "band"
+norm = "linf"
+verdict = "inconsistent"
+source = "(1 - gamma) u = O(1)"
+"""
+
+
+def test_a_scene_and_expectations_with_a_byte_order_mark_are_read(tmp_path, capsys):
+    """Windows editors may begin UTF-8 files with a BOM; tomllib refuses it ("not valid TOML")."""
+    scene = tmp_path / "bom.toml"
+    scene.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--executor", "serial",
+                 "--no-figures"]) == 0
+    expected = tmp_path / "expected.toml"
+    expected.write_bytes(b"\xef\xbb\xbf" + HOLDS.encode())
+    capsys.readouterr()
+    assert main(["gate", "--results", str(out), "--expected", str(expected),
+                 "--scenes", str(scene)]) == 0, capsys.readouterr()
 
 
 def test_gate_with_bad_expectations_exits_2(tmp_path, capsys):
@@ -97,15 +127,7 @@ def test_run_writes_the_report_and_gate_exit_codes(tmp_path, capsys):
     assert companion.operator.iloc[0] == "interpolation"
     report = (out / "report.md").read_text()
     assert "## tiny — wendland-c2, path h/eps=4" in report
-    holds = _write(tmp_path, """[[expect]]
-scene = "tiny"
-operator = "interpolation"
-treatment = "truncation"
-region = "band"
-norm = "linf"
-verdict = "inconsistent"
-source = "(1 - gamma) u = O(1)"
-""", "holds.toml")
+    holds = _write(tmp_path, HOLDS, "holds.toml")
     fails = _write(tmp_path, """[[expect]]
 scene = "tiny"
 operator = "interpolation"
@@ -246,3 +268,16 @@ def test_the_suite_takes_an_output_folder(tmp_path, capsys, monkeypatch):
     assert main(["--suite", "full", "--out", str(out), "--quiet", "--no-figures"]) == 0
     assert (out / "report.md").exists() and (out / "results.csv").exists()
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("argv", [["run", "periodic-1d", "--no-figures", "--executor", "serial"],
+                                  ["cache"]])
+def test_a_cache_folder_that_is_a_file_is_one_line(tmp_path, capsys, argv):
+    """run stored its first task under it: NotADirectoryError and a traceback."""
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    out = tmp_path / "out"
+    assert main(argv + ["--out", str(out)] * (argv[0] == "run") + ["--cache", str(afile)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the cache folder" in err and "is a file" in err
+    assert not out.exists()

@@ -360,8 +360,11 @@ def test_unreadable_and_boundaryless_meshes_raise(tmp_path):
     meshio.write(surface, meshio.Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]),
                                       [("triangle", np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3],
                                                               [1, 2, 3]]))]))
+    twice = tmp_path / "twice.vtu"      # every edge shared by the triangle and its copy
+    meshio.write(twice, meshio.Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]),
+                                    [("triangle", np.array([[0, 1, 2], [0, 1, 2]]))]))
     for path, match in ((junk, "cannot read"), (tmp_path / "missing.msh", "cannot read"),
-                        (surface, "no boundary")):
+                        (surface, "do not lie in one plane"), (twice, "no boundary")):
         with pytest.raises(FEMError, match=match) as info:
             fem.solve_reference(ReferenceProblem("poisson", {"kind": "mesh", "file": str(path)}),
                                 cache_dir=tmp_path)
@@ -507,3 +510,23 @@ def test_the_cli_refuses_an_oversized_reference_with_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "mesh_size = 1e-05" in err[0] and "unknowns" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("points, cells, match", [
+    ([[0, 0], [1, 0], [0, 1], [1, 1]], [[0, 1, 1], [1, 2, 3]], "1 element.s. of zero area"),
+    ([[0, 0], [1, 0], [2, 0], [1, 1]], [[0, 1, 2], [1, 3, 2]], "element 0, nodes .0, 1, 2."),
+    ([[0, 0], [np.nan, 0], [0, 1]], [[0, 1, 2]], "not finite"),
+    # skfem keeps x and y: this roof was read as the flat square beneath it
+    ([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.5, 0.5, 0.3]],
+     [[0, 1, 4], [1, 3, 4], [3, 2, 4], [2, 0, 4]], "do not lie in one plane .the nodes' z"),
+])
+def test_a_degenerate_or_non_finite_mesh_is_one_line(tmp_path, points, cells, match):
+    """A repeated node gave "Factor is exactly singular" from the solve, a NaN node a traceback
+    from sizing the particle lattice."""
+    path = tmp_path / "bad.msh"
+    p = np.asarray(points, float)
+    p = p if p.shape[1] == 3 else np.column_stack([p, np.zeros(len(p))])
+    meshio.write(path, meshio.Mesh(p, [("triangle", np.asarray(cells))]), file_format="gmsh22")
+    with pytest.raises(FEMError, match=match) as info:
+        fem.build_mesh({"kind": "mesh", "file": str(path)})
+    assert "\n" not in str(info.value)

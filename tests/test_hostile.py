@@ -372,7 +372,7 @@ GATE = [
      "line 2: unknown verdict 'splendid'"),
     ("orders-order-not-a-number", HEAD + ROW.replace("0.01", "abc"), EXPECT, 2,
      "line 2: order 'abc' is not a number"),
-    ("orders-a-folder", _folder, EXPECT, 2, "is a folder, not a orders file"),
+    ("orders-a-folder", _folder, EXPECT, 2, "is a folder, not an orders file"),
     ("orders-header-only", HEAD, EXPECT, 2, "the orders file holds no rows"),
     ("expect-a-number", HEAD + ROW, "expect = 5\n", 2, "expect must be an array of tables"),
     ("expect-list-of-numbers", HEAD + ROW, "expect = [5]\n", 2, "expect[0]: expected a table"),

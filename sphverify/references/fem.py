@@ -557,16 +557,42 @@ def _read_mesh(domain: dict):
     said = io.StringIO()
     try:   # meshio prints to the terminal and calls sys.exit on an unknown format: keep it quiet
         with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
-            m = from_meshio(meshio.read(path))
+            raw = meshio.read(path)
+            m = from_meshio(raw)
     except (Exception, SystemExit) as exc:
         why = " ".join(said.getvalue().split()) or _one_line(exc)
         raise FEMError(f"cannot read mesh file {path}: {why}") from None
     if type(m) not in FAMILY:
         raise FEMError(f"mesh file {path}: {type(m).__name__} is not supported (simplex "
                        "meshes: line, triangle, triangle6, tetra)")
+    dropped = np.asarray(raw.points, float)[:, m.dim():]     # skfem keeps the first dim axes
+    if dropped.size and np.isfinite(dropped).all() and np.ptp(dropped, axis=0).max() > 1e-12 * (
+            1.0 + np.abs(raw.points).max()):
+        axis = "xyz"[m.dim() + int(np.argmax(np.ptp(dropped, axis=0)))]
+        raise FEMError(f"mesh file {path}: its {m.dim()}-D cells do not lie in one plane "
+                       f"(the nodes' {axis} varies): a surface or curve in space bounds no domain")
+    if not np.isfinite(m.p).all():
+        raise FEMError(f"mesh file {path}: a node's coordinates are not finite numbers")
+    flat = np.flatnonzero(~_proper(m))
+    if flat.size:
+        what = {1: "length", 2: "area", 3: "volume"}[m.dim()]
+        raise FEMError(f"mesh file {path}: {flat.size} element(s) of zero {what} (the first: "
+                       f"element {flat[0]}, nodes {m.t[:m.dim() + 1, flat[0]].tolist()}); "
+                       "a degenerate mesh bounds no domain")
     if m.boundary_facets().size == 0:
         raise FEMError(f"mesh file {path} has no boundary facets (a closed surface?)")
     return m
+
+
+def _proper(m, tol: float = 1e-10) -> np.ndarray:
+    """Per element of a simplex mesh: whether its measure |det(p_1 - p_0, ..., p_d - p_0)| / d!
+    exceeds ``tol`` L^d / d!, L its longest edge from p_0 (a repeated node, or nodes on one
+    line or plane, give 0; a sliver of aspect ratio beyond 1 / tol is refused with them)."""
+    d = m.dim()
+    v = m.p[:, m.t[:d + 1]]                       # (d, d + 1, elements)
+    edges = np.moveaxis(v[:, 1:] - v[:, :1], -1, 0)   # (elements, d, d)
+    longest = np.linalg.norm(edges, axis=1).max(axis=1)
+    return np.abs(np.linalg.det(edges)) > tol * longest**d
 
 
 def _mesh_file(domain, refinements):
