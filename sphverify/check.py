@@ -59,8 +59,33 @@ def _norms(err, volume, mask) -> tuple[float, float]:
     return float(err[mask].max()), float(np.sqrt(np.sum(volume[mask] * err[mask] ** 2)))
 
 
+def _check_particles(domain, dump: Dump, h: float, dim: int) -> None:
+    """Refuse, in one DumpError line, a dump that does not discretise the scene's domain at its
+    h: particles outside the domain (beyond round-off of its size), two particles at one place,
+    or an h below the particle spacing (h/eps < 1, as a scene's levels are refused)."""
+    size = float(np.max(np.asarray(domain.hi) - np.asarray(domain.lo)))
+    x = dump.x
+    inside = domain.contains(x)
+    if not inside.all():   # a particle on the wall, moved off it by round-off, is in
+        nudged = domain.contains(x + 1e-9 * size * np.sign(np.mean(x, axis=0) - x))
+        out = np.flatnonzero(~(inside | nudged))
+        if out.size:
+            raise DumpError(f"{dump.path}: {out.size} of {len(x)} particles lie outside the "
+                            f"scene's domain (the first at {np.round(x[out[0]], 6).tolist()})")
+    unique = len(np.unique(x, axis=0))
+    if unique < len(x):
+        raise DumpError(f"{dump.path}: {len(x) - unique} particle(s) at the position of "
+                        "another: a dump is a set of distinct particles")
+    eps = _spacing(dump, dim)
+    if h < eps:
+        raise DumpError(f"{dump.path}: h = {h:g} is smaller than the particle spacing "
+                        f"eps = {eps:g} (V^(1/{dim}), V the mean volume) allows "
+                        f"(h/eps = {h / eps:.3g} < 1)")
+
+
 def _rows(scene, dump: Dump, h: float, kernel: str, code: str, flds: dict) -> list[dict]:
     domain = make_domain(scene.domain)
+    _check_particles(domain, dump, h, scene.dim)
     band = domain.wall_distance(dump.x) < get_kernel(kernel).support(h)
     regions = {"band": band, "interior": ~band, "all": np.ones(len(band), bool)}
     length = float(np.max(np.asarray(domain.hi) - np.asarray(domain.lo)))

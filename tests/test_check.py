@@ -168,6 +168,10 @@ def test_without_a_companion_a_flat_error_stays_flat(tmp_path, scene):
     ("x,y,grad_u_x,grad_u_y\n0.5,0.5,1,2\n", "no particle volumes"),
     ("x,y,volume,grad_u_x,grad_u_z\n0.5,0.5,0.01,1,2\n", "are not its components"),
     ("x,y,volume,lap_u\n0.5,0.5,0.01,abc\n", "a value is not a number"),
+    # these three were scored: a report of particles that discretise nothing
+    ("x,y,volume,lap_u\n0.5,0.5,0.01,1\n3.0,0.5,0.01,1\n", "1 of 2 particles lie outside"),
+    ("x,y,volume,lap_u\n0.5,0.5,0.01,1\n0.5,0.5,0.01,1\n", "at the position of another"),
+    ("x,y,volume,lap_u\n0.5,0.5,0.25,1\n", "smaller than the particle spacing eps = 0.5"),
 ])
 def test_a_malformed_dump_is_one_line_and_exit_2(tmp_path, scene, capsys, text, message):
     dump = tmp_path / "bad.csv"
