@@ -39,6 +39,7 @@ import sympy
 
 from . import boundary, operators, study
 from .fields import parse_expression
+from .geometry import make_domain
 from .linear import factorized
 
 __all__ = ["SCHEMES", "THETA", "EXPLICIT_FRACTION", "GROWTH_LIMIT", "SpaceTime", "Snapshot",
@@ -48,6 +49,8 @@ SCHEMES = ("explicit", "backward-euler", "crank-nicolson")
 THETA = {"explicit": 0.0, "backward-euler": 1.0, "crank-nicolson": 0.5}
 EXPLICIT_FRACTION = 0.5
 GROWTH_LIMIT = 10.0
+MAX_STEPS = 200_000      # time steps of one run; a longer one is a row that says so, not run
+STEADY_TIME = 50.0 / math.pi**2   # times L^2: every transient mode has decayed by e^-50 by then
 SEED = 20240807
 _X = sympy.symbols("x y z")
 _T = sympy.Symbol("t")
@@ -138,7 +141,14 @@ def problem_of(table: dict, domain: dict, dim: int, boundary_kind: str):
         raise ValueError(f"every wall must carry {boundary_kind} data ([field] boundary = "
                          f"'{boundary_kind}'): walls of more than one kind need a ghost rule "
                          "per wall")
-    return ReferenceProblem(kind="heat", domain=fem_domain(domain), **table)
+    problem = ReferenceProblem(kind="heat", domain=fem_domain(domain), **table)
+    length = float(np.max(np.subtract(make_domain(domain).hi, make_domain(domain).lo)))
+    if problem.time > STEADY_TIME * length**2:
+        raise ValueError(f"time = {problem.time:g} is past the steady state: the slowest "
+                         f"transient mode, exp(-pi^2 t / L^2) at most (L = {length:g}), is "
+                         f"e^-50 of itself by t = {STEADY_TIME * length**2:.3g}; step to that "
+                         "time or less (a Poisson reference gives the steady state)")
+    return problem
 
 
 def theta_steps(M: sp.csr_matrix, data, u0: np.ndarray, T: float, steps: int, theta: float,
@@ -203,6 +213,13 @@ def heat_row(setup: study.Setup, treatment: str, variant: str, space: SpaceTime,
         return c + space.call(space.f, f_points, time_)
 
     steps = steps or default_steps(scheme, T, dt_max, rho, length, h)
+    if steps > MAX_STEPS:
+        return {"scheme": scheme, "dt": T / steps, "steps": steps, "steps_done": 0, "T": T,
+                "growth": math.nan, "unstable": False} | {
+            f"{k}_{r}": math.nan for k in ("err_T", "rel_T", "ref_err_T")
+            for r in ("band", "interior", "all")} | {
+            "seconds": time.perf_counter() - t0,
+            "status": f"not run: {steps} steps to T = {T:g} (limit {MAX_STEPS})"}
     u0 = space.call(space.u0, setup.x, 0.0)
     u, growth, done, status = theta_steps(M, data, u0, T, steps, THETA[scheme])
     exact = reference.value(setup.x)[:, 0]

@@ -169,7 +169,7 @@ def _field(t: dict, dim: int, domain: dict) -> dict:
     conditions = _conditions(t, domain, dim)
     if kind != "analytic":
         check_keys(t, {"kind"} | CONDITION_KEYS | FEM_KEYS, "field")
-        from .references.fem import FEMError, ReferenceProblem
+        from .references.fem import FEMError, ReferenceProblem, check_problem
 
         if any(domain.get("periodic", [])):
             fail("field.kind", f"a '{kind}' reference needs a domain without periodic axes")
@@ -177,6 +177,7 @@ def _field(t: dict, dim: int, domain: dict) -> dict:
         try:
             problem = ReferenceProblem(kind=kind, domain=fem_domain(domain),
                                        **{k: v for k, v in t.items() if k in FEM_KEYS})
+            check_problem(problem)
         except (FEMError, FieldError, TypeError) as e:
             fail("field", str(e).splitlines()[0])
         return {"kind": kind, **conditions, "problem": problem.to_dict()}
@@ -325,7 +326,7 @@ def _heat(table: dict | None, stability: tuple[str, ...], domain: dict, dim: int
     if table is None:
         return None
     from .heat import problem_of
-    from .references.fem import FEMError
+    from .references.fem import FEMError, check_problem
 
     if not any(s.startswith("laplacian/") for s in stability):
         fail("study.heat", "steps a Laplacian: name one in study.stability")
@@ -335,7 +336,9 @@ def _heat(table: dict | None, stability: tuple[str, ...], domain: dict, dim: int
     check_keys(table, FEM_KEYS - {"velocity", "exact_velocity", "exact_pressure"},
                "study.heat")
     try:
-        return problem_of(table, domain, dim, boundary_kind).to_dict()
+        problem = problem_of(table, domain, dim, boundary_kind)
+        check_problem(problem)
+        return problem.to_dict()
     except (FEMError, FieldError, ValueError, TypeError) as e:
         fail("study.heat", str(e).splitlines()[0])
 

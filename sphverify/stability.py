@@ -352,7 +352,8 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
     sequence that prevents either (``not-asymptotic``, ``reference-limited``); ``stable``
     without heat runs (``undecided`` when an eigensolver did not converge at some level, or a
     right-half-plane eigenvalue lies within its error bound);
-    ``failed`` when a level has no spectrum.
+    ``failed`` when a level has no spectrum. A heat run that was not run (more steps than
+    heat.MAX_STEPS) counts as none.
     """
     out = []
     if stab.empty:
@@ -367,6 +368,8 @@ def verdicts(stab: pd.DataFrame, heat_rows: pd.DataFrame,
             "dt_max_h2": finest.get("dt_max_h2", math.nan),
             "n_null": finest.get("n_null", math.nan), "n_levels": len(g)}
         h = runs.get(key, pd.DataFrame(columns=["scheme", "h", "eps", "unstable"]))
+        if "status" in h:       # a run of more steps than heat.MAX_STEPS: no evidence either way
+            h = h[~h.status.astype(str).str.startswith("not run")]
         if len(h):
             row["unstable_runs"] = ", ".join(
                 sc for sc, d in h.groupby("scheme", sort=False) if d.unstable.any()) or "none"

@@ -530,3 +530,18 @@ def test_a_degenerate_or_non_finite_mesh_is_one_line(tmp_path, points, cells, ma
     with pytest.raises(FEMError, match=match) as info:
         fem.build_mesh({"kind": "mesh", "file": str(path)})
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"dirichlet": {"left": "exp(y) +"}}, "dirichlet.left: field expression"),
+    ({"dirichlet": {"back": "1"}, "neumann": "0"}, "unknown boundary tag 'back'"),
+    ({"dirichlet": {"left": "1"}}, "boundary facets have no condition"),
+    ({"exact": "x*y", "degree": 9}, "no degree-9 Lagrange element"),
+])
+def test_a_problem_the_solve_would_refuse_is_refused_before_it(data, match, monkeypatch):
+    """These were found by the solve in a worker, after the scene had been accepted; the
+    command line then printed the solver's line without the scene's file and key."""
+    problem = ReferenceProblem("poisson", SQUARE, **data)
+    monkeypatch.setattr(fem, "solve_discrete", lambda *a, **k: pytest.fail("solved"))
+    with pytest.raises(FEMError, match=match):
+        fem.check_problem(problem)

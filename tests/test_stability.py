@@ -110,6 +110,25 @@ def test_implicit_steps_converge_in_time_at_their_order(make_scene_dict, scheme,
     assert p == pytest.approx(order, abs=0.15)
 
 
+def test_a_run_of_more_steps_than_the_limit_is_a_row_that_says_so(make_scene_dict,
+                                                                    monkeypatch):
+    scene = _heat_scene(make_scene_dict, ["ghost-antisymmetric"], h=(0.1, 0.05))
+    setup = study.prepare(scene, "wendland-c4", 0.1, 0.1 / 3.0)
+    space = heat.SpaceTime(EXACT, 1)
+    reference = fem.solve_reference(fem.ReferenceProblem.from_dict(scene.heat))
+    monkeypatch.setattr(heat, "MAX_STEPS", 4)
+
+    def row(steps):
+        return heat.heat_row(setup, "ghost-antisymmetric", "morris", space, 0.1,
+                             "crank-nicolson", reference, False, 0.0, 1.0, 1.0, 0.1, steps=steps)
+
+    ran, refused = row(4), row(5)
+    assert ran["status"] == "ok" and np.isfinite(ran["err_T_all"])
+    assert refused["status"] == "not run: 5 steps to T = 0.1 (limit 4)"
+    assert refused["steps_done"] == 0 and np.isnan(refused["err_T_all"])
+    assert set(refused) == set(ran)
+
+
 def test_truncation_is_stable_but_its_heat_solution_does_not_converge(make_scene_dict):
     """Stable but inconsistent must be visible as such: truncation's Laplacian sees no wall
     data (c = 0, a null space of constants, §10.1), so its solution misses the walls' values."""
@@ -214,6 +233,8 @@ def test_bad_stability_entries_are_one_line_errors(make_scene_dict, value, messa
     ({"exact": "exp(-x)", "time": 0.1}, "needs 'exact', a solution in x and t"),
     ({"exact": EXACT}, "a heat problem needs a positive 'time'"),
     ({"exact": EXACT, "time": 0.1, "bogus": 1}, r"study.heat.bogus: unknown key"),
+    # 1e9 ran on for hours: ~1e14 explicit steps, all of them past the steady state
+    ({"exact": EXACT, "time": 1e9}, "past the steady state"),
 ])
 def test_bad_heat_problems_are_one_line_errors(make_scene_dict, heat_table, message):
     with pytest.raises(SceneError, match=message):

@@ -88,7 +88,7 @@ from . import corners, pointeval, refcache
 from .refestimate import P_MIN, reduction
 
 __all__ = ["FEMError", "ReferenceProblem", "FEMField", "Discrete", "build_mesh",
-           "solve_discrete", "solve_reference"]
+           "check_problem", "solve_discrete", "solve_reference"]
 
 KINDS = ("poisson", "stokes", "heat")
 DOMAINS = ("rectangle", "box", "disc", "ball", "annulus", "lshape", "interval", "mesh")
@@ -776,6 +776,41 @@ def _intorder(mesh, degree: int) -> int:
     to O(h^(2q+1))); an isoparametric mesh's rational integrands take 2q + 2. (2q + 2 on a fine
     P2 tetrahedral mesh held 1.5 GB of basis values.)"""
     return 2 * degree + (0 if mesh.affine else 2)
+
+
+EXPRESSION_KEYS = ("f", "dirichlet", "neumann", "robin", "exact", "velocity", "exact_velocity",
+                   "exact_pressure", "initial")
+
+
+def check_problem(problem: ReferenceProblem) -> None:
+    """Refuse now, in one FEMError line, what the solve would refuse only when it runs: an
+    expression that does not parse, a boundary tag the domain's mesh does not have, boundary
+    facets no condition covers, a degree the mesh family has no element of. Builds the
+    domain's coarsest mesh (a mesh file as it is) and parses the data; solves nothing."""
+    mesh = build_mesh(problem.domain)
+    dim, stokes = mesh.dim(), problem.kind == "stokes"
+
+    def parse(value, key: str) -> None:
+        if isinstance(value, dict):
+            for tag, v in value.items():
+                parse(v, f"{key}.{tag}")
+        elif isinstance(value, list | tuple):
+            for v in value:
+                parse(v, key)
+        elif value is not None:
+            try:
+                _sym(value, dim, time=problem.kind == "heat")
+            except FEMError as exc:
+                raise FEMError(f"{key}: {exc}") from None
+
+    for key in EXPRESSION_KEYS:
+        parse(getattr(problem, key), key)
+    if problem.degree is not None:
+        _element(mesh, problem.degree)
+        if stokes:
+            _element(mesh, problem.degree - 1)
+    velocity = problem.velocity if problem.velocity is not None else problem.exact_velocity
+    _conditions(mesh, {"dirichlet": velocity} if stokes else _scalar_specs(problem))
 
 
 def _scalar_specs(problem: ReferenceProblem) -> dict:
