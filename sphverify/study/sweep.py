@@ -294,6 +294,25 @@ WORKER_ENVIRONMENT = {"NUMPY_MADVISE_HUGEPAGE": "0",
 
 
 @contextlib.contextmanager
+def _no_huge_pages():
+    """numpy's huge-page advice off in this process while a serial run computes, as
+    :data:`WORKER_ENVIRONMENT` turns it off in the workers (numpy reads the variable only when
+    it is imported, so here it is numpy's own switch); the user's NUMPY_MADVISE_HUGEPAGE, when
+    set, is left to decide. Measured on catalogue-annulus, serial, one thread: 35-39 s with the
+    advice, 27-30 s without (system time 10-11 s -> 4.5-4.9 s)."""
+    toggle = getattr(getattr(np, "_core", None) and np._core.multiarray,
+                     "_set_madvise_hugepage", None)
+    if toggle is None or "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        yield
+        return
+    previous = toggle(False)
+    try:
+        yield
+    finally:
+        toggle(previous)
+
+
+@contextlib.contextmanager
 def _worker_environment():
     """:data:`WORKER_ENVIRONMENT` in os.environ while the block runs (spawned workers start
     from it), the previous values back afterwards."""
@@ -319,7 +338,8 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
     dies (killed, out of memory) is a RunError."""
     if executor == "serial":
         warm_up()
-        yield _Deferred
+        with _no_huge_pages():
+            yield _Deferred
         return
     code = {"code": code_hash()}       # each task names the code it is meant for (_run_one)
     if executor != "processes":
