@@ -212,7 +212,8 @@ def _case(row) -> str:
 
 def read_orders(path: str | Path) -> pd.DataFrame:
     """Read an orders.csv for the gate; unreadable, empty, binary, malformed or incomplete
-    (a missing column, a row cut short, an unknown verdict, an order that is not a number):
+    (a missing column, a row cut short, a case given twice, an unknown verdict, an order that is
+    not a number):
     one GateError line naming the file and, for a row, its line."""
     path = Path(path)
     text = _text(path, MAX_ORDERS_BYTES, "orders file")
@@ -247,6 +248,13 @@ def read_orders(path: str | Path) -> pd.DataFrame:
         row = int(empty.any(axis=1).to_numpy().argmax())
         raise GateError(f"{path}: line {lines[row]} has no "
                         f"{empty.columns[empty.iloc[row].to_numpy()][0]}")
+    twice = orders.duplicated(list(KEYS))
+    if twice.any():
+        row = int(twice.to_numpy().argmax())
+        first = int((orders[list(KEYS)] == orders[list(KEYS)].iloc[row]).all(axis=1)
+                    .to_numpy().argmax())
+        raise GateError(f"{path}: line {lines[row]} repeats the case of line {lines[first]} "
+                        "(a run writes one row per case)")
     unknown = ~orders["verdict"].isin(VERDICTS)
     if unknown.any():
         row = int(unknown.to_numpy().argmax())

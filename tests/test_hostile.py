@@ -374,6 +374,9 @@ GATE = [
      "line 2: order 'abc' is not a number"),
     ("orders-a-folder", _folder, EXPECT, 2, "is a folder, not an orders file"),
     ("orders-header-only", HEAD, EXPECT, 2, "the orders file holds no rows"),
+    # a case given twice passed: an edited file could carry one row that holds, one that fails
+    ("orders-case-twice", HEAD + ROW + ROW.replace("inconsistent", "consistent"), EXPECT, 2,
+     "line 3 repeats the case of line 2"),
     ("expect-a-number", HEAD + ROW, "expect = 5\n", 2, "expect must be an array of tables"),
     ("expect-list-of-numbers", HEAD + ROW, "expect = [5]\n", 2, "expect[0]: expected a table"),
     ("tol-a-string", HEAD + ROW, ORDERED + 'tol = "a"\n', 2, "tol must be a finite number"),

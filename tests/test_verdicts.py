@@ -287,6 +287,36 @@ def test_a_scene_gives_the_same_verdicts_in_any_units(make_scene_dict):
         np.testing.assert_allclose(got.floor, base.floor * float(c), rtol=1e-9)
 
 
+def test_a_scene_gives_the_same_verdicts_in_any_unit_of_length_and_anywhere(make_scene_dict):
+    """The unit square in metres, in millimetres (coordinates, h and the field's argument
+    times 1000) and moved to (100, -50): the same verdicts, orders within 1e-6 (measured on
+    catalogue-1d in millimetres: 336 rows, orders within 7e-7; catalogue-annulus moved: within
+    5e-9). A round-off level, a floor or a companion that depended on the coordinates' size
+    or origin would move a verdict here."""
+    import sphverify as sv
+
+    def orders(scale: float, shift: tuple[float, float]):
+        x, y = f"((x - {shift[0]})/{scale})", f"((y - {shift[1]})/{scale})"
+        d = make_scene_dict(2, field={"u": f"exp(0.9*{x} + 0.4*{y}) + sin(2*{x} - {y} + 0.3)"},
+                            domain={"bounds": [[shift[0], shift[0] + scale],
+                                               [shift[1], shift[1] + scale]]},
+                            discretization={"kernels": ["wendland-c4"],
+                                            "h": [scale * h for h in (0.2, 0.1, 0.05, 0.025)],
+                                            "h_over_eps": 3.0},
+                            study={"operators": ["interpolation", "gradient/standard",
+                                                 "laplacian/morris"],
+                                   "treatments": ["truncation", "shepard",
+                                                  "ghost-antisymmetric"]})
+        return sv.run(sv.scene_from_dict(d)).orders
+
+    base = orders(1.0, (0.0, 0.0))
+    assert set(base.verdict) >= {"consistent", "inconsistent", "divergent"}
+    for scale, shift in ((1000.0, (0.0, 0.0)), (1.0, (100.0, -50.0))):
+        got = orders(scale, shift)
+        assert got.verdict.tolist() == base.verdict.tolist()
+        np.testing.assert_allclose(got.order, base.order, rtol=0, atol=1e-6)
+
+
 def test_the_truncated_gaussians_interior_floor_is_inconsistent_not_consistent():
     """The audit's row: flat-wall-1d, the Gaussian cut at 3h, difference gradient, interior:
     pairwise 1.31, 0.84, 0.47 was '+0.66 consistent'. It is the continuous operator's floor
