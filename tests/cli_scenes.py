@@ -1,5 +1,6 @@
 """Scene texts shared by the command-line tests: ``TINY``, a 1-D scene that runs in a second
-(interpolation and the corrected gradient, truncation and Shepard, three levels)."""
+(interpolation and the corrected gradient, truncation and Shepard, three levels), and
+``HOLDS``, an expectation that its results meet."""
 
 TINY = """
 name = "tiny"
@@ -17,4 +18,14 @@ h_over_eps = 4.0
 [study]
 operators = ["interpolation", "gradient/corrected"]
 treatments = ["truncation", "shepard"]
+"""
+
+HOLDS = """[[expect]]
+scene = "tiny"
+operator = "interpolation"
+treatment = "truncation"
+region = "band"
+norm = "linf"
+verdict = "inconsistent"
+source = "(1 - gamma) u = O(1)"
 """

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from cli_scenes import TINY
+from cli_scenes import HOLDS, TINY
 
 from sphverify.cli import main
 
@@ -74,17 +74,6 @@ def test_bad_command_line_is_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
-
-
-HOLDS = """[[expect]]
-scene = "tiny"
-operator = "interpolation"
-treatment = "truncation"
-region = "band"
-norm = "linf"
-verdict = "inconsistent"
-source = "(1 - gamma) u = O(1)"
-"""
 
 
 def test_a_scene_and_expectations_with_a_byte_order_mark_are_read(tmp_path, capsys):

@@ -7,22 +7,13 @@ from __future__ import annotations
 from xml.etree import ElementTree as ET
 
 import pytest
-from cli_scenes import TINY
+from cli_scenes import HOLDS, TINY
 
 from sphverify.cli import main
 
 SCENE = TINY
 
-EXPECTED = """
-[[expect]]
-scene = "tiny"
-operator = "interpolation"
-treatment = "truncation"
-region = "band"
-norm = "linf"
-verdict = "inconsistent"
-source = "(1 - gamma) u = O(1)"
-
+EXPECTED = HOLDS + """
 [[expect]]
 scene = "tiny"
 operator = "gradient"
