@@ -60,6 +60,22 @@ class Kernel:
     w_1d: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)
     dwdq_1d: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)
 
+    def __post_init__(self) -> None:
+        """A kernel that no sum could use is refused when it is made (ValueError, one line): a
+        user's plugin kernel with a support of -1 h ran and failed every corrected row, one
+        without a 1-D normalisation raised a KeyError deep in a task."""
+        if not (isinstance(self.name, str) and self.name.strip()):
+            raise ValueError(f"a kernel needs a name, got {self.name!r}")
+        if not (isinstance(self.radius_scale, int | float) and math.isfinite(self.radius_scale)
+                and self.radius_scale > 0):
+            raise ValueError(f"kernel '{self.name}': radius_scale must be a positive number, "
+                             f"got {self.radius_scale!r}")
+        if not (isinstance(self.norm, dict) and self.norm and all(
+                d in (1, 2, 3) and isinstance(c, int | float) and math.isfinite(c) and c > 0
+                for d, c in self.norm.items())):
+            raise ValueError(f"kernel '{self.name}': norm must map dimensions 1, 2, 3 to "
+                             f"positive numbers C_d, got {self.norm!r}")
+
     def shape(self, dim: int) -> tuple[Callable, Callable]:
         """(w, dw/dq) for dimension ``dim``: Wendland kernels use the 1-D functions in 1-D."""
         if dim == 1 and self.w_1d is not None:

@@ -488,6 +488,10 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
         if k not in KERNELS:
             fail(f"discretization.kernels[{i}]",
                  f"unknown kernel '{k}' (valid: {', '.join(sorted(KERNELS))})")
+        if dim not in KERNELS[k].norm:
+            fail(f"discretization.kernels[{i}]",
+                 f"kernel '{k}' has no normalisation in {dim}-D (its norm gives C_d for "
+                 f"d = {', '.join(map(str, sorted(KERNELS[k].norm)))})")
     if not kernels:
         fail("discretization.kernels", "name at least one kernel")
     _distinct(kernels, "discretization.kernels")

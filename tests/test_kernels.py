@@ -224,3 +224,35 @@ def test_register_kernel_is_usable_by_name_in_a_scene(user_kernel, make_scene_di
     assert len(mine) == len(ref) == 8
     assert (mine.status == "ok").all()
     np.testing.assert_allclose(mine[cols].to_numpy(), ref[cols].to_numpy(), rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"radius_scale": -1.0}, "radius_scale must be a positive number"),
+    ({"radius_scale": float("nan")}, "radius_scale must be a positive number"),
+    ({"norm": {}}, "norm must map dimensions 1, 2, 3"),
+    ({"norm": {4: 1.0}}, "norm must map dimensions 1, 2, 3"),
+    ({"norm": {2: float("inf")}}, "norm must map dimensions 1, 2, 3"),
+    ({"name": ""}, "a kernel needs a name"),
+])
+def test_a_kernel_no_sum_could_use_is_refused_when_it_is_made(change, message):
+    """A plugin kernel with support -1 h ran and failed every corrected row ("Singular
+    matrix")."""
+    import dataclasses
+
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(get_kernel("wendland-c2"), **change)
+
+
+def test_a_scene_in_a_dimension_its_kernel_has_no_normalisation_for_is_refused(
+        make_scene_dict, monkeypatch):
+    """Such a plugin kernel raised KeyError: 1 from the first task, a traceback."""
+    import dataclasses
+
+    from sphverify import kernels
+    from sphverify.scene import SceneError, scene_from_dict
+
+    c = get_kernel("wendland-c2")
+    monkeypatch.setitem(kernels.KERNELS, "only-3d",
+                        dataclasses.replace(c, name="only-3d", norm={3: c.norm[3]}))
+    with pytest.raises(SceneError, match="kernel 'only-3d' has no normalisation in 1-D"):
+        scene_from_dict(make_scene_dict(discretization={"kernels": ["only-3d"]}))
