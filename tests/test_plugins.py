@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import tomllib
 
 import sphverify as sv
 from sphverify import boundary, plugins
@@ -168,3 +169,52 @@ def test_plugins_given_before_and_after_the_subcommand_are_all_loaded(plugin_dir
     assert "cannot load the plugin 'svtest_no_such_module'" in capsys.readouterr().err
     assert main(["--plugin", "svtest_ghost_zero", "list", "--plugin", "svtest_ghost_zero"]) == 0
     assert "ghost-zero" in capsys.readouterr().out
+
+
+BOOM = '''"""A test plugin whose ghost rule raises."""
+import sphverify as sv
+from sphverify.boundary.mirror import extension
+
+
+def _boom(wall, pre, g, dn, kind, conditions):
+    raise RuntimeError("my rule is broken")
+
+
+def _values(ctx, part, field, conditions):
+    return extension(_boom, ctx.images, len(ctx.y), ctx.domain, field, conditions)
+
+
+sv.register_treatment(sv.Treatment("ghost-boom", "raises (test plugin)", sources=("mirror",),
+                                   values=_values))
+'''
+
+
+def test_a_plugin_treatment_that_raises_fails_its_rows_and_the_run_goes_on(plugin_dir,
+                                                                           monkeypatch):
+    """It ended the run with the plugin's traceback; the other treatments' rows were lost."""
+    (plugin_dir / "svtest_ghost_boom.py").write_text(BOOM)
+    monkeypatch.delitem(sys.modules, "svtest_ghost_boom", raising=False)
+    import importlib
+
+    importlib.import_module("svtest_ghost_boom")
+    data = tomllib.loads(SCENE)
+    data["study"]["treatments"] = ["ghost-boom", "ghost-antisymmetric"]
+    scene = sv.scene_from_dict(data)
+    rows = sv.run(scene).results
+    boom, odd = rows[rows.treatment == "ghost-boom"], rows[rows.treatment == "ghost-antisymmetric"]
+    assert len(boom) and (boom.status == "failed: RuntimeError in a plugin's code: "
+                                         "my rule is broken").all()
+    assert len(odd) and (odd.status == "ok").all()
+
+
+def test_an_error_in_the_packages_own_code_is_raised_not_hidden_in_rows(monkeypatch):
+    from sphverify.study import measure
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug of ours")
+
+    monkeypatch.setattr(measure, "_measure", broken)
+    scene = sv.scene_from_dict({**tomllib.loads(SCENE), "study": {
+        "operators": ["interpolation"], "treatments": ["ghost-antisymmetric"]}})
+    with pytest.raises(RuntimeError, match="a bug of ours"):
+        sv.run(scene)

@@ -15,7 +15,7 @@ from ..boundary import smoothness
 from ..boundary.values import as_maps, settle
 from ..defect import taylor_defect
 from ..fields import AnalyticField, NonFiniteError, require_finite
-from ..paths import slug
+from ..paths import one_line, slug
 from ..provenance import code_hash, scene_hash
 from ..scene import Scene
 from .closure import assemble, evaluate
@@ -74,6 +74,11 @@ def run_task(task: dict) -> list[dict]:
                 row.update(extensions[(tname, form.acts_on)])
             except (np.linalg.LinAlgError, NonFiniteError) as e:   # singular moments, NaN
                 row.update({c: float("nan") for c in _MEASURED} | {"status": f"failed: {e}"})
+            except Exception as e:     # noqa: BLE001 -- a plugin's own code fails its rows
+                if not _users(treatment, form):
+                    raise
+                row.update({c: float("nan") for c in _MEASURED} | {
+                    "status": one_line(f"failed: {type(e).__name__} in a plugin's code: {e}")})
             row["abscissa"] = row["eps"] if scene.abscissa == "eps" else level.h
             rows.append(row | provenance)
         for _, assembled in shared:  # no later form uses this one's tables: free them
@@ -82,6 +87,18 @@ def run_task(task: dict) -> list[dict]:
         for tname in names:
             _write_vtu(task, scene, tname, s.x, arrays[tname])
     return rows
+
+
+def _users(*entries) -> bool:
+    """Whether a registry entry (a treatment, an operator form) carries a user's code: a
+    function of a module outside the package. What such code raises fails its rows, with the
+    exception in their status (one line, as a NaN does), and the run goes on; an exception in
+    the package's own code is a bug, and is raised."""
+    def module(v) -> str:
+        return getattr(getattr(v, "func", v), "__module__", None) or ""   # a partial: its func
+
+    return any(callable(v) and not module(v).startswith("sphverify")
+               for e in entries for v in vars(e).values())
 
 
 TIMINGS = ("setup_s", "assembly_s", "eval_s", "time_s")   # wall times: not reproducible
