@@ -142,7 +142,8 @@ def problem_of(table: dict, domain: dict, dim: int, boundary_kind: str):
                          f"'{boundary_kind}'): walls of more than one kind need a ghost rule "
                          "per wall")
     problem = ReferenceProblem(kind="heat", domain=fem_domain(domain), **table)
-    length = float(np.max(np.subtract(make_domain(domain).hi, make_domain(domain).lo)))
+    geo = make_domain(domain)
+    length = float(np.max(np.subtract(geo.hi, geo.lo)))
     if problem.time > STEADY_TIME * length**2:
         raise ValueError(f"time = {problem.time:g} is past the steady state: the slowest "
                          f"transient mode, exp(-pi^2 t / L^2) at most (L = {length:g}), is "
@@ -197,6 +198,14 @@ def heat_row(setup: study.Setup, treatment: str, variant: str, space: SpaceTime,
     the reference's error there, the growth factor and the verdict ``unstable``. ``steps``:
     the number of time steps, instead of the scheme's own choice (module docstring)."""
     t0 = time.perf_counter()
+    steps = steps or default_steps(scheme, T, dt_max, rho, length, h)
+    if steps > MAX_STEPS:      # before anything is assembled
+        return {"scheme": scheme, "dt": T / steps, "steps": steps, "steps_done": 0, "T": T,
+                "growth": math.nan, "unstable": False} | {
+            f"{k}_{r}": math.nan for k in ("err_T", "rel_T", "ref_err_T")
+            for r in ("band", "interior", "all")} | {
+            "seconds": time.perf_counter() - t0,
+            "status": f"not run: {steps} steps to T = {T:g} (limit {MAX_STEPS})"}
     t = boundary.get_treatment(treatment)
     form = operators.get_operator("laplacian", variant)
     blocks, maps = boundary.closure(t, setup, space.at(0.0), neumann)
@@ -212,14 +221,6 @@ def heat_row(setup: study.Setup, treatment: str, variant: str, space: SpaceTime,
         c = study.evaluate(op, maps_t, np.zeros((len(setup.y), 1)), zero)[:, 0]
         return c + space.call(space.f, f_points, time_)
 
-    steps = steps or default_steps(scheme, T, dt_max, rho, length, h)
-    if steps > MAX_STEPS:
-        return {"scheme": scheme, "dt": T / steps, "steps": steps, "steps_done": 0, "T": T,
-                "growth": math.nan, "unstable": False} | {
-            f"{k}_{r}": math.nan for k in ("err_T", "rel_T", "ref_err_T")
-            for r in ("band", "interior", "all")} | {
-            "seconds": time.perf_counter() - t0,
-            "status": f"not run: {steps} steps to T = {T:g} (limit {MAX_STEPS})"}
     u0 = space.call(space.u0, setup.x, 0.0)
     u, growth, done, status = theta_steps(M, data, u0, T, steps, THETA[scheme])
     exact = reference.value(setup.x)[:, 0]
