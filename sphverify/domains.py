@@ -46,6 +46,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from . import plugins
 from .geometry import LSHAPE, Annulus, Ball, Box, MeshDomain
 from .paths import one_line
@@ -208,6 +210,16 @@ def checked_build(t: dict, dim: int):
     if geo.dim != dim or len(geo.lo) != dim or len(geo.hi) != dim or len(geo.periodic) != dim:
         fail("domain.kind", f"the '{name}' geometry is not {dim}-D (dim {geo.dim!r}, bounding "
                             f"box {tuple(geo.lo)!r} - {tuple(geo.hi)!r})")
+    probe = np.array([np.add(geo.lo, geo.hi) / 2.0, geo.lo, geo.hi], dtype=float)
+    for attr in ("contains", "wall_distance"):   # a plugin's geometry, tried once here
+        try:
+            got = np.asarray(getattr(geo, attr)(probe))
+        except Exception as e:  # noqa: BLE001 -- a plugin's function may fail any way
+            fail("domain.kind", f"the '{name}' geometry's {attr} raised {type(e).__name__}: "
+                                f"{one_line(e, 200)}")
+        if got.shape != (len(probe),):
+            fail("domain.kind", f"the '{name}' geometry's {attr} gives shape {got.shape} for "
+                                f"{len(probe)} points, not ({len(probe)},)")
     return geo
 
 

@@ -81,7 +81,22 @@ def _refuse(t):
     raise ValueError("no square today\\nsecond line")
 
 
+class BrokenInside(NoDistance):
+    def contains(self, x):
+        raise RuntimeError("my contains is broken")
+
+    def wall_distance(self, x):
+        return np.ones(len(x))
+
+
+class ScalarDistance(NoDistance):
+    def wall_distance(self, x):
+        return 1.0
+
+
 sv.register_domain(sv.DomainKind("no-distance", 2, lambda t: NoDistance()))
+sv.register_domain(sv.DomainKind("broken-inside", 2, lambda t: BrokenInside()))
+sv.register_domain(sv.DomainKind("scalar-distance", 2, lambda t: ScalarDistance()))
 sv.register_domain(sv.DomainKind("failing", 2, _refuse))
 sv.register_domain(sv.DomainKind("flat", 2, lambda t: TiltedSquare((0.0,), 0.5, 0.0)))
 '''
@@ -220,6 +235,12 @@ def test_the_command_line_loads_a_plugin_domain_for_itself_and_its_workers(plugi
      "across domain.half (twice) = 0.1"),
     (lambda s: s.replace(_DOMAIN, 'kind = "no-distance"'),
      "domain.kind: the 'no-distance' geometry has no wall_distance (the geometry interface"),
+    # a traceback from the finite-field probe, the first caller of contains
+    (lambda s: s.replace(_DOMAIN, 'kind = "broken-inside"'),
+     "domain.kind: the 'broken-inside' geometry's contains raised RuntimeError: my contains "
+     "is broken"),
+    (lambda s: s.replace(_DOMAIN, 'kind = "scalar-distance"'),
+     "domain.kind: the 'scalar-distance' geometry's wall_distance gives shape () for 3 points"),
     (lambda s: s.replace(_DOMAIN, 'kind = "failing"'),
      "domain: the 'failing' domain cannot be built (ValueError: no square today\\nsecond line)"),
     (lambda s: s.replace(_DOMAIN, 'kind = "flat"'),
