@@ -213,7 +213,8 @@ def checked_build(t: dict, dim: int):
     probe = np.array([np.add(geo.lo, geo.hi) / 2.0, geo.lo, geo.hi], dtype=float)
     for attr in ("contains", "wall_distance"):   # a plugin's geometry, tried once here
         try:
-            got = np.asarray(getattr(geo, attr)(probe))
+            with np.errstate(all="ignore"):   # the extent is checked later, in its own words
+                got = np.asarray(getattr(geo, attr)(probe))
         except Exception as e:  # noqa: BLE001 -- a plugin's function may fail any way
             fail("domain.kind", f"the '{name}' geometry's {attr} raised {type(e).__name__}: "
                                 f"{one_line(e, 200)}")

@@ -204,6 +204,7 @@ def _leftovers(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name.startswith(".sphverify-"))
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")   # on a terminal: a second stderr line
 @pytest.mark.parametrize("text, args, code, message", [c[1:] for c in HOSTILE],
                          ids=[c[0] for c in HOSTILE])
 def test_hostile_scene_is_one_line_and_the_right_exit_code(run_cli, tmp_path, text, args, code,
