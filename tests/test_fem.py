@@ -545,3 +545,26 @@ def test_a_problem_the_solve_would_refuse_is_refused_before_it(data, match, monk
     monkeypatch.setattr(fem, "solve_discrete", lambda *a, **k: pytest.fail("solved"))
     with pytest.raises(FEMError, match=match):
         fem.check_problem(problem)
+
+
+def test_a_mesh_file_is_read_once_per_version(tmp_path, monkeypatch):
+    """A scene on a mesh file read it for each use while it loaded (its bounds, its geometry,
+    its reference check), twice in each build_mesh (for its size, then for the mesh); a changed
+    file is read again."""
+    path = tmp_path / "tri.msh"
+
+    def write(points):
+        meshio.write(path, meshio.Mesh(np.asarray(points, float),
+                                       [("triangle", np.array([[0, 1, 2]]))]),
+                     file_format="gmsh22")
+
+    write([[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    reads = []
+    real = meshio.read
+    monkeypatch.setattr(fem.meshio, "read", lambda *a, **k: reads.append(1) or real(*a, **k))
+    domain = {"kind": "mesh", "file": str(path)}
+    for _ in range(3):
+        fem.build_mesh(domain)
+    assert len(reads) == 1
+    write([[0, 0, 0], [2, 0, 0], [0, 2.5, 0]])
+    assert fem.build_mesh(domain).p.max() == 2.5 and len(reads) == 2

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import io
 import math
@@ -543,17 +544,26 @@ def _lshape(domain, m):
 
 
 def _read_mesh(domain: dict):
+    """The checked skfem mesh of a domain's mesh file, read once per file version: a scene's
+    validation, its geometry, its reference checks and the solve each ask for it, and every
+    ask read and checked the file again."""
     path = Path(domain["file"])
     try:
-        size = path.stat().st_size
+        info = path.stat()
         regular = path.is_file()
     except OSError as exc:
         raise FEMError(f"cannot read mesh file {path}: {_one_line(exc)}") from None
     if not regular:
         raise FEMError(f"mesh file {path} is not a regular file")
-    if size > MAX_MESH_BYTES:
-        raise FEMError(f"mesh file {path} has {size / 1e6:.0f} MB (limit "
+    if info.st_size > MAX_MESH_BYTES:
+        raise FEMError(f"mesh file {path} has {info.st_size / 1e6:.0f} MB (limit "
                        f"{MAX_MESH_BYTES / 1e6:.0f} MB); not read")
+    return _mesh_file_version(path, info.st_mtime_ns, info.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _mesh_file_version(path: Path, mtime_ns: int, size: int):
+    """:func:`_read_mesh`'s reading and checks, for one version (time, size) of the file."""
     said = io.StringIO()
     try:   # meshio prints to the terminal and calls sys.exit on an unknown format: keep it quiet
         with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
