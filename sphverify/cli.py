@@ -181,10 +181,12 @@ def _gate(results: str, expected: str, scene_names: list[str], strict: bool,
         check,
         completeness,
         coverage,
+        follows,
         junit,
         load_expected,
         provenance,
         read_orders,
+        read_results,
     )
     from .provenance import code_hash
     from .scene import load_scene
@@ -203,6 +205,9 @@ def _gate(results: str, expected: str, scene_names: list[str], strict: bool,
     known = [library.scene_name(n) for n in library.names()]
     exps = [e for e in exps if applies(e, gated) or not applies(e, gated + known)]
     provenance(orders, scenes, code_hash())
+    results_table = read_results(Path(results) / "results.csv")
+    provenance(results_table, scenes, code_hash())
+    follows(orders, results_table, str(path))
     missing = completeness(orders, scenes)
     shortfalls = missing + check(orders, exps)
     uncovered = coverage(orders, exps)

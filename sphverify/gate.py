@@ -17,7 +17,9 @@ The gate holds when every case of the suite is in the results (a missing one is 
 every expectation matches at least one row and every row it matches meets it; ``coverage``
 lists the headline rows (L-infinity, band and interior) that no expectation covers, and
 ``--strict`` counts each of them as a shortfall. Results carry the hash of the code and of each
-scene that made them; the gate refuses results that the current code or scenes did not make.
+scene that made them; the gate refuses results that the current code or scenes did not make, and
+an orders table that does not follow from the results beside it: every verdict, order and floor
+is computed again from results.csv (``follows``), so a hand-edited verdict is refused.
 """
 
 from __future__ import annotations
@@ -31,18 +33,20 @@ import types
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import tomllib
 
-from .analysis import VERDICTS
+from .analysis import NORMS, REGIONS, VERDICTS
 from .paths import PathError, one_line, read_bounded
 
 __all__ = ["Expectation", "GateError", "load_expected", "read_orders", "check", "gate",
            "predicted", "coverage", "completeness", "provenance", "expected_cases", "applies",
-           "junit", "KEYS", "HEADLINE"]
+           "junit", "follows", "read_results", "KEYS", "HEADLINE"]
 
 MAX_EXPECTED_BYTES = 10_000_000
 MAX_ORDERS_BYTES = 500_000_000
+MAX_RESULTS_BYTES = 2_000_000_000
 NUMERIC = ("order", "order_stderr", "predicted", "predicted_ext", "ext_m", "ext_m_t", "floor",
            "finest_err", "finest_rel", "finest_ref", "n_levels")
 
@@ -207,7 +211,8 @@ def _exps(expected) -> list[Expectation]:
 
 
 def _case(row) -> str:
-    return ", ".join(f"{k}={getattr(row, k)}" for k in KEYS)
+    return ", ".join(f"{k}={row[k] if isinstance(row, pd.Series) else getattr(row, k)}"
+                     for k in KEYS)
 
 
 def read_orders(path: str | Path) -> pd.DataFrame:
@@ -269,6 +274,83 @@ def read_orders(path: str | Path) -> pd.DataFrame:
                             "number")
         orders[c] = values
     return orders
+
+
+def read_results(path: str | Path) -> pd.DataFrame:
+    """Read the results.csv beside an orders table; unreadable, empty, binary, malformed or
+    without a column the verdicts are computed from: one GateError line naming the file."""
+    path = Path(path)
+    if not path.exists():
+        raise GateError(f"{path}: no results.csv beside orders.csv (the gate computes every "
+                        "verdict again from the results: keep the run's folder whole)")
+    text = _text(path, MAX_RESULTS_BYTES, "results file")
+    try:
+        results = pd.read_csv(io.StringIO(text), low_memory=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as e:
+        raise GateError(f"{path}: not a readable CSV table ({one_line(str(e))})") from None
+    from .analysis import GROUP_KEYS
+
+    need = (*GROUP_KEYS, "status", "abscissa", *(f"{q}_{norm}_{region}" for q in ("err", "rel")
+                                                 for norm in NORMS for region in REGIONS))
+    missing = [c for c in need if c not in results.columns]
+    if missing:
+        raise GateError(f"{path}: no column {', '.join(missing[:3])}"
+                        f"{' ...' if len(missing) > 3 else ''} (not the results.csv of a run)")
+    return results
+
+
+def follows(orders: pd.DataFrame, results: pd.DataFrame, where: str = "orders.csv") -> None:
+    """Refuse (GateError) an orders table that is not the one its results give: the orders are
+    computed again from ``results`` (``analysis.orders_table``, the run's own analysis) and
+    must hold the same cases with the same verdict, order and floor (to 1e-9 relative: the
+    numbers round-trip through the CSV files exactly). A verdict edited by hand, a case added
+    or dropped, or the orders of another run beside these results are refused."""
+    from .analysis import orders_table
+
+    try:
+        again = orders_table(results)
+    except (KeyError, TypeError, ValueError) as e:
+        raise GateError(f"{where}: its results cannot be analysed "
+                        f"({type(e).__name__}: {one_line(str(e))})") from None
+    keys = list(KEYS)
+    mine = orders[keys + ["verdict", "order", "floor"]].astype({k: str for k in keys})
+    theirs = again[keys + ["verdict", "order", "floor"]].astype({k: str for k in keys})
+    both = mine.merge(theirs, on=keys, how="outer", suffixes=("", "_again"), indicator=True)
+    for side, what in (("left_only", "a case the results do not give"),
+                       ("right_only", "no row for a case the results give")):
+        extra = both[both["_merge"] == side]
+        if len(extra):
+            raise GateError(f"{where}: {what} ({_case(extra.iloc[0])}{_more(len(extra))}): "
+                            "the orders do not follow from results.csv; run the suite again")
+    both = both[both["_merge"] == "both"]
+    differ = both["verdict"] != both["verdict_again"]
+    for col in ("order", "floor"):
+        a, b = (pd.to_numeric(both[c], errors="coerce").to_numpy(float)
+                for c in (col, f"{col}_again"))
+        with np.errstate(invalid="ignore"):
+            same = (np.isnan(a) & np.isnan(b)) | (np.abs(a - b) <= 1e-9 * np.abs(b))
+        differ |= ~same
+    if differ.any():
+        r = both[differ.to_numpy()].iloc[0]
+        said, again = (_claim(r[f"verdict{s}"], r[f"order{s}"], r[f"floor{s}"])
+                       for s in ("", "_again"))
+        raise GateError(f"{where}: {_case(r)} says {said}; its results give {again}"
+                        f"{_more(int(differ.sum()))}: the orders do not follow from "
+                        "results.csv (edited, or from another run); run the suite again")
+
+
+def _claim(verdict: str, order, floor) -> str:
+    """'consistent, order 1.98' / 'saturated, floor 3.1e-07': a verdict with its numbers."""
+    out = str(verdict)
+    for name, v in (("order", order), ("floor", floor)):
+        v = pd.to_numeric(v, errors="coerce")
+        if not pd.isna(v):
+            out += f", {name} {float(v):.6g}"
+    return out
+
+
+def _more(n: int) -> str:
+    return f", and {n - 1} more" if n > 1 else ""
 
 
 def check(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> list[str]:

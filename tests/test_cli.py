@@ -141,6 +141,46 @@ source = "deliberately wrong"
     assert "missing case: scene=flat-wall-1d" in text and "not in the suite" in text
 
 
+def test_the_gate_refuses_orders_that_do_not_follow_from_their_results(tmp_path, capsys):
+    """A verdict edited by hand in a current orders.csv passed: the code and scene hashes were
+    right. The gate computes every verdict again from results.csv and refuses a difference."""
+    out = tmp_path / "out"
+    scene = _write(tmp_path, GOOD)
+    assert main(["run", scene, "--out", str(out), "--executor", "serial", "--no-figures"]) == 0
+    holds = _write(tmp_path, HOLDS, "holds.toml")
+    gate = ["gate", "--results", str(out), "--expected", holds, "--scenes", scene]
+    orders = pd.read_csv(out / "orders.csv", dtype=str, keep_default_na=False)
+    results = (out / "results.csv").read_bytes()
+    capsys.readouterr()
+    assert main(gate) == 0
+    band = (orders.treatment == "truncation") & (orders.region == "band") & (orders.norm == "linf")
+    edits = {"verdict": orders.assign(verdict=orders.verdict.where(~band, "consistent")),
+             "order": orders.assign(order=orders.order.where(
+                 ~(orders.order != ""), (orders.order.replace("", "0").astype(float) + 0.05)
+                 .astype(str))),
+             "dropped": orders[~band],
+             "added": pd.concat([orders, orders[band].assign(treatment="mine")])}
+    for what, edited in edits.items():
+        edited.to_csv(out / "orders.csv", index=False)
+        assert main(gate) == 2, what
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "do not follow from results.csv" in err, (what, err)
+    orders.to_csv(out / "orders.csv", index=False)
+    assert main(gate) == 0
+    for content, message in ((None, "no results.csv beside orders.csv"),
+                             (b"a,b\n1,2\n", "not the results.csv of a run"),
+                             (b"\x00\x01", "is binary")):
+        (out / "results.csv").unlink(missing_ok=True)
+        if content is not None:
+            (out / "results.csv").write_bytes(content)
+        capsys.readouterr()
+        assert main(gate) == 2, message
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err
+    (out / "results.csv").write_bytes(results)
+    assert main(gate) == 0
+
+
 def test_module_entry_point_prints_no_traceback(tmp_path):
     bad = _write(tmp_path, GOOD.replace('"wendland-c2"]', '"nope"]'))
     proc = subprocess.run([sys.executable, "-m", "sphverify", "run", bad, "--out",
