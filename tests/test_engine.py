@@ -279,3 +279,66 @@ def test_a_one_thread_process_warms_up_the_serial_loops_alone():
     threaded, serial = out.stdout.strip().split("] [")
     assert set(threaded.strip("[").split(", ")) == {"0"}
     assert "0" not in serial.strip("]").split(", ")
+
+
+def test_a_memo_of_the_round_off_bound_gives_its_numbers_and_no_others():
+    """Assembled.bound with a memo (kept across the treatments that share an operator) reuses a
+    block's sums only for the same error values: the same bits as without it, and new sums, not
+    the remembered ones, when a block's values change."""
+    from sphverify.operators import Assembled, Entry
+
+    rng = np.random.default_rng(7)
+    x = rng.uniform(size=(2000, 2))
+    kernel = get_kernel("wendland-c2")
+    blocks = [operators.block(x, y, np.full(len(y), 1 / len(y)), kernel, 0.05)
+              for y in (x, x + [1.0, 0.0])]
+    entry = Entry([Product.of(b.f, -2.0) for b in blocks], rng.normal(size=len(x)))
+    op = Assembled([[entry]], blocks)
+    own = rng.uniform(size=len(x))
+    memo: dict = {}
+    first = [rng.uniform(size=len(x)) for _ in blocks]
+    np.testing.assert_array_equal(op.bound(first, own, memo), op.bound(first, own))
+    changed = [first[0], 2.0 * first[1]]
+    np.testing.assert_array_equal(op.bound(changed, own, memo), op.bound(changed, own))
+    assert not np.array_equal(op.bound(changed, own), op.bound(first, own))
+
+
+def test_the_band_pairs_are_the_pairs_of_the_band_targets_in_order():
+    from sphverify.boundary.smoothness import _band_pairs
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(size=(500, 2))
+    b = operators.block(x, x, np.full(len(x), 1 / len(x)), get_kernel("cubic"), 0.05)
+    band = rng.uniform(size=len(x)) < 0.3
+    pos, targets = _band_pairs(b.pairs.indptr, band)
+    np.testing.assert_array_equal(pos, np.flatnonzero(band[b.pairs.rows]))
+    np.testing.assert_array_equal(targets, b.pairs.rows[pos])
+
+
+@pytest.mark.skipif(__import__("platform").libc_ver()[0] != "glibc", reason="glibc's allocator")
+def test_a_serial_run_keeps_freed_memory_for_its_next_array():
+    """The per-pair tables of a case are tens to hundreds of MB: glibc gave each a fresh mmap
+    and took it back on free, so every allocation page-faulted its memory in again. A serial
+    run's process keeps it (as the workers do, by their environment)."""
+    code = """
+import resource, numpy as np
+from sphverify.study.sweep import _keep_freed_memory
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+def again():
+    a = np.ones(25_000_000); del a              # 200 MB
+    f = faults()
+    for _ in range(5):
+        a = np.ones(25_000_000); del a
+    return (faults() - f) / 5
+before = again()
+_keep_freed_memory()
+again()
+print(before, again())
+"""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    env.pop("GLIBC_TUNABLES", None)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         check=True).stdout.split()
+    before, after = map(float, out)
+    assert before > 100 and after < 10, (before, after)

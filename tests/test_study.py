@@ -297,7 +297,7 @@ def test_the_worker_environment_is_set_for_the_pool_and_taken_back(monkeypatch):
     monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
     with sweep._mapper("processes", 1, None):
         assert os.environ["NUMPY_MADVISE_HUGEPAGE"] == "0"
-        assert os.environ["MALLOC_MMAP_THRESHOLD_"] == str(32 << 20)
+        assert os.environ["MALLOC_MMAP_THRESHOLD_"] == str(2**31 - 1)   # glibc: above any array
         assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "12345"
     assert "NUMPY_MADVISE_HUGEPAGE" not in os.environ
     assert "MALLOC_MMAP_THRESHOLD_" not in os.environ

@@ -75,16 +75,24 @@ def _outside(ctx, treatment):
     return out
 
 
+def _band_pairs(indptr: np.ndarray, band: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, targets) of the pairs of the targets ``band`` selects, in the pairs' order
+    (without a pass over the pairs of the other targets)."""
+    targets = np.flatnonzero(band)
+    counts = indptr[targets + 1] - indptr[targets]
+    start = np.repeat(indptr[targets] - (np.cumsum(counts) - counts), counts)
+    return start + np.arange(len(start)), np.repeat(targets, counts)
+
+
 def _pair_values(vmap, u_src: np.ndarray, u_own: np.ndarray, rows: np.ndarray,
                  cols: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """u_ig on the pairs ``keep`` selects (rows = targets i, cols = sources g): (P u + a)_g, or
-    with pair values alpha (P u + a)_g + beta u_i + gamma."""
-    base = vmap.apply(u_src)[cols[keep]]
+    """u_ig on the pairs at positions ``keep`` (targets i ``rows``, sources g ``cols``):
+    (P u + a)_g, or with pair values alpha (P u + a)_g + beta u_i + gamma."""
+    base = vmap.apply(u_src)[cols]
     p = vmap.pair
     if p is None:
         return base
-    return (p.alpha[keep, None] * base + p.beta[keep, None] * u_own[rows[keep]]
-            + p.gamma[keep])
+    return (p.alpha[keep, None] * base + p.beta[keep, None] * u_own[rows] + p.gamma[keep])
 
 
 def _largest_mean(num: np.ndarray, den: np.ndarray) -> float:
@@ -121,19 +129,21 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float, 
     num_n, num_t = np.zeros((2, n, 1)), np.zeros((2, n, c))     # sum w D per weight, target
     den = np.zeros((2, n))                                       # sum w (V W, then V |W'|/r)
     for blk, mask, normal, single, k in parts:
-        rows, cols = blk.pairs.rows, blk.pairs.indices
-        keep = mask[cols] & ctx.band[rows] & (single[cols] if vector else True)
-        if not keep.any():
+        pos, tgt = _band_pairs(blk.pairs.indptr, ctx.band)
+        src = blk.pairs.indices[pos]
+        ok = mask[src] & (single[src] if vector else True)
+        keep, rows, cols = pos[ok], tgt[ok], src[ok]
+        if not len(keep):
             continue
         seen = True
         vals = _pair_values(maps[k], u_src, u_own, rows, cols, keep)
         beyond = np.flatnonzero(mask)           # the continuation, once per source
         at = np.zeros(len(mask), np.int64)
         at[beyond] = np.arange(len(beyond))
-        e = vals - field.value(blk.y[beyond])[at[cols[keep]]]
+        e = vals - field.value(blk.y[beyond])[at[cols]]
         et = None
         if vector:
-            nrm = normal[cols[keep]]
+            nrm = normal[cols]
             en = np.einsum("ic,ic->i", e, nrm)
             et = e - en[:, None] * nrm
             dev_t = max(dev_t, float(np.linalg.norm(et, axis=1).max()))
@@ -141,10 +151,10 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float, 
             en = e[:, 0]
         dev_n = max(dev_n, float(np.abs(en).max()))
         for j, weight in enumerate((blk.w[keep], np.abs(blk.f[keep]))):
-            num_n[j, :, 0] += np.bincount(rows[keep], weight * en, n)
-            den[j] += np.bincount(rows[keep], weight, n)
+            num_n[j, :, 0] += np.bincount(rows, weight * en, n)
+            den[j] += np.bincount(rows, weight, n)
             for a in range(c if vector else 0):
-                num_t[j, :, a] += np.bincount(rows[keep], weight * et[:, a], n)
+                num_t[j, :, a] += np.bincount(rows, weight * et[:, a], n)
     if not seen:
         return none
     mean_t = _largest_mean(num_t, den) if vector else math.nan

@@ -85,15 +85,25 @@ class Assembled:
                     out[a] += e.const
         return out.ravel()
 
-    def bound(self, sources: list[np.ndarray], own: np.ndarray) -> np.ndarray:
+    def bound(self, sources: list[np.ndarray], own: np.ndarray,
+              memo: dict | None = None) -> np.ndarray:
         """sum over entries of sum_j |coef_ij| e_j + |diag_i| e_i: how far the operator can move
-        when its input values carry errors of size e (per source, and per target) — (n,)."""
+        when its input values carry errors of size e (per source, and per target) — (n,).
+        ``memo``, a dict kept with this operator: a block's sums for errors equal to those of
+        an earlier call are taken from it (treatments that share the operator and give a block
+        the same values: the same numbers, added in the same order)."""
         out = np.zeros(len(own))
-        for row in self.entries:
-            for e in row:
+        for a, row in enumerate(self.entries):
+            for c, e in enumerate(row):
                 out += np.abs(e.diag) * own
-                for b, coef, err in zip(self.blocks, e.coef, sources):
-                    out += b.absmatvec(coef, np.ascontiguousarray(err))
+                for ib, (b, coef, err) in enumerate(zip(self.blocks, e.coef, sources)):
+                    err = np.ascontiguousarray(err)
+                    seen = None if memo is None else memo.get((a, c, ib))
+                    if seen is None or not np.array_equal(seen[0], err):
+                        seen = (err, b.absmatvec(coef, err))
+                        if memo is not None:
+                            memo[(a, c, ib)] = seen
+                    out += seen[1]
         return out
 
     def matrices(self) -> tuple[list[sp.csr_matrix], sp.csr_matrix]:

@@ -163,8 +163,9 @@ def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
     """One form's operator under one treatment on ``s``: (operator -- its pair-dependent values
     not folded in (``settle``) --, the treatment's value maps for the form's quantity, assembly
     seconds). ``shared`` = (blocks, operators) is kept across the treatments that close the
-    support alike (assembled once, timed once, the time charged to each); ``maps`` (the
-    extension maps) belongs to the treatment."""
+    support alike (assembled once, timed once, the time charged to each), with a memo of what
+    their cases compute alike from the operator alone; ``maps`` (the extension maps) belongs
+    to the treatment."""
     t0 = time.perf_counter()
     blocks, ops = shared
     closing = treatment.closing + ((conditions.scalar, tuple(sorted(conditions.walls.items())))
@@ -178,11 +179,11 @@ def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
         key = closing + (treatment.name,)
     if (key, form) not in ops:       # stored: every case reads its coefficients >= 5 times
         ops[(key, form)] = (assemble(form, s, blocks[closing], maps.get(form.acts_on),
-                                     field).stored(), time.perf_counter() - t0)
-    op, t_assemble = ops[(key, form)]
+                                     field).stored(), time.perf_counter() - t0, {})
+    op, t_assemble, memo = ops[(key, form)]
     if form.acts_on not in maps:
         maps[form.acts_on] = boundary.value_maps(treatment, s, field, conditions)
-    return op, maps[form.acts_on], t_assemble
+    return op, maps[form.acts_on], t_assemble, memo
 
 
 def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.Conditions,
@@ -192,7 +193,8 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
     setup, and for the continuous level also the 3-point quadrature whose difference from the
     5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each."""
     s = setups[0]
-    op, vmaps, t_assemble = _operator(form, treatment, s, field, conditions, shared[0], maps[0])
+    op, vmaps, t_assemble, memo = _operator(form, treatment, s, field, conditions, shared[0],
+                                            maps[0])
     u_src, u_own = field.value(s.y), field.value(s.x)
     vmaps = as_maps(vmaps)
     settled = settle(op, vmaps)
@@ -203,7 +205,7 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
     quad_err = None
     if len(setups) > 1:
         c = setups[1]
-        op2, maps2, _ = _operator(form, treatment, c, field, conditions, shared[1], maps[1])
+        op2, maps2, _, _ = _operator(form, treatment, c, field, conditions, shared[1], maps[1])
         got2 = evaluate(op2, maps2, field.value(c.y), field.value(c.x))
         quad_err = np.linalg.norm(got - got2, axis=1)
     exact = form.exact(field, s.x).reshape(len(s.x), -1)
@@ -213,7 +215,8 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
     arrays[name], arrays[f"error {name}"] = got, err
     length = float(np.max(np.asarray(s.domain.hi) - np.asarray(s.domain.lo)))
     scale = form.scale(field, s.x, exact, length)
-    roundoff = _roundoff(settled, vmaps, u_src, u_own, length / s.radius)
+    memo = memo if settled is op else None  # pair values folded in: this treatment's own
+    roundoff = _roundoff(settled, vmaps, u_src, u_own, length / s.radius, memo)
     out = {}
     for region, mask in regions.items():
         linf, l2 = _norms(err, s.volume, mask)
@@ -225,7 +228,12 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
                            quad_err))
     out["defect_linf_interior"] = out["defect_l2_interior"] = float("nan")
     if len(setups) == 1 and (form.order < 2 or hasattr(field, "hessian")):
-        defect = taylor_defect(settled, field, s.x, exact, form.order, regions["interior"])
+        # the defect reads the coefficients alone: one per operator, whatever the values
+        defect = None if memo is None else memo.get("defect")
+        if defect is None:
+            defect = taylor_defect(settled, field, s.x, exact, form.order, regions["interior"])
+            if memo is not None:
+                memo["defect"] = defect
         out["defect_linf_interior"], out["defect_l2_interior"] = _norms(
             defect, s.volume, regions["interior"])
     return out | {"ref_err": out["ref_err_all"], "n_outside": getattr(field, "n_outside_last", 0),
@@ -247,7 +255,7 @@ def median_seconds(fn, repeats: int = 3, budget: float = 0.25) -> float:
 
 
 def _roundoff(op: operators.Assembled, maps, u_src: np.ndarray, u_own: np.ndarray,
-              reach: float) -> np.ndarray:
+              reach: float, memo: dict | None = None) -> np.ndarray:
     """Per particle, the error that floating-point rounding alone can make in the operator:
 
         4 sqrt(N) eps_mach (1 + L/R) (sum_j |c_ij| |u_j| + |d_i| |u_i|),
@@ -257,9 +265,10 @@ def _roundoff(op: operators.Assembled, maps, u_src: np.ndarray, u_own: np.ndarra
     (Higham 2002, Accuracy and Stability of Numerical Algorithms, ch. 4), and every position
     carries eps_mach L, which moves a coefficient of a kernel of width ~R by eps_mach L/R of
     itself. An error at or below this level says nothing about the operator's order.
+    ``memo``: the operator's (``Assembled.bound``).
     """
     sources = [np.abs(m.apply(u_src)).max(axis=1) for m in maps]
-    size = op.bound(sources, np.abs(u_own).max(axis=1))
+    size = op.bound(sources, np.abs(u_own).max(axis=1), memo)
     terms = sum(b.pairs.n_pairs for b in op.blocks) / max(1, op.blocks[0].n_targets)
     return 4.0 * np.sqrt(max(terms, 1.0)) * np.finfo(float).eps * (1.0 + reach) * size
 
