@@ -36,7 +36,8 @@ from .plugins import PluginError
 # The numerical modules are imported by the commands that need them (``list`` needs no pandas,
 # ``gate`` no numba); their exceptions are caught where those modules are loaded (_loaded).
 BAD_INPUT = {"sphverify.scene": "SceneError", "sphverify.gate": "GateError",
-             "sphverify.references.fem": "FEMError", "sphverify.dumps": "DumpError"}
+             "sphverify.references.fem": "FEMError", "sphverify.dumps": "DumpError",
+             "sphverify.domains": "GeometryError"}
 FAILED = {"sphverify.study": "RunError", "sphverify.fields": "NonFiniteError"}
 
 

@@ -36,6 +36,9 @@ That is all truncation, the Shepard treatments (``shepard``, the discrete gamma)
 fields need. ``closest_point(x)`` -> (foot, outward unit normal) and ``mirrors()``/``owner(y)``
 (``geometry`` module docstring) are what the ghost, wall-integral and exact-gamma treatments use;
 they run on the ``known_walls`` kinds only.
+
+A geometry of a class from outside the package is used through :class:`Guarded`: what its
+methods raise wherever the study calls them is one :class:`GeometryError` line (exit 2).
 """
 
 from __future__ import annotations
@@ -54,7 +57,8 @@ from .paths import one_line
 from .tables import check_keys, fail, floats, get, positive
 
 __all__ = ["DomainKey", "DomainKind", "TYPES", "BOX_KINDS", "DOMAINS", "INTERFACE",
-           "register_domain", "get_domain", "validate", "checked_build"]
+           "GeometryError", "Guarded", "guarded", "register_domain", "get_domain", "validate",
+           "checked_build"]
 
 TYPES = ("number", "positive", "integer", "boolean", "string", "point", "numbers", "bounds",
          "booleans", "file")
@@ -124,6 +128,47 @@ def register_domain(kind: DomainKind) -> DomainKind:
     DOMAINS[kind.name] = kind
     plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return kind
+
+
+class GeometryError(ValueError):
+    """A plugin's geometry failed where the study asked it something: one line."""
+
+
+class Guarded:
+    """A plugin's geometry with every method called through a guard: what a method raises, or
+    a ``contains`` / ``wall_distance`` that does not give one value per point, is one
+    GeometryError line naming the kind and the method -- not a traceback from deep inside a
+    run (``checked_build`` tries the two on three points when the scene loads; a geometry may
+    still fail on others, as the particles are made). Other attributes pass through."""
+
+    def __init__(self, geo, name: str):
+        self._geo, self._name = geo, name
+
+    def __getattr__(self, attr: str):
+        if attr.startswith("_"):            # (copy and pickle ask before __init__ has run)
+            raise AttributeError(attr)
+        value = getattr(self._geo, attr)
+        if not callable(value):
+            return value
+
+        def call(*args, **kwargs):
+            try:
+                got = value(*args, **kwargs)
+            except Exception as e:  # noqa: BLE001 -- a plugin's function may fail any way
+                raise GeometryError(f"the '{self._name}' geometry's {attr} raised "
+                                    f"{type(e).__name__}: {one_line(e, 200)}") from None
+            if attr in ("contains", "wall_distance"):
+                got, n = np.asarray(got), len(args[0])
+                if got.shape != (n,):
+                    raise GeometryError(f"the '{self._name}' geometry's {attr} gives shape "
+                                        f"{got.shape} for {n} points, not ({n},)")
+            return got
+        return call
+
+
+def guarded(geo, name: str):
+    """``geo``, or a :class:`Guarded` ``geo`` when its class is not the package's own."""
+    return geo if type(geo).__module__.startswith("sphverify.") else Guarded(geo, name)
 
 
 def get_domain(name: str) -> DomainKind:
@@ -221,7 +266,7 @@ def checked_build(t: dict, dim: int):
         if got.shape != (len(probe),):
             fail("domain.kind", f"the '{name}' geometry's {attr} gives shape {got.shape} for "
                                 f"{len(probe)} points, not ({len(probe)},)")
-    return geo
+    return guarded(geo, name)
 
 
 # --- the built-in kinds ---------------------------------------------------------------------

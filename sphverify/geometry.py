@@ -443,6 +443,6 @@ class MeshDomain:
 def make_domain(domain: dict):
     """The geometry object of a scene's validated ``[domain]`` table (its kind's ``build``:
     sphverify.domains)."""
-    from .domains import get_domain
+    from .domains import get_domain, guarded
 
-    return get_domain(domain["kind"]).build(domain)
+    return guarded(get_domain(domain["kind"]).build(domain), domain["kind"])

@@ -94,7 +94,27 @@ class ScalarDistance(NoDistance):
         return 1.0
 
 
+class FailsOnMany(NoDistance):
+    """Right on the three points validation tries and on the finite-field probe's grid, wrong
+    on the lattice the particles are made from: validation alone cannot catch it."""
+
+    def __init__(self, attr):
+        self.attr = attr
+
+    def contains(self, x):
+        if self.attr == "contains" and len(x) > 100:
+            raise RuntimeError("not on so many points")
+        return np.ones(len(x), bool)
+
+    def wall_distance(self, x):
+        if self.attr == "wall_distance" and len(x) > 100:
+            return np.ones(3)
+        return np.ones(len(x))
+
+
 sv.register_domain(sv.DomainKind("no-distance", 2, lambda t: NoDistance()))
+sv.register_domain(sv.DomainKind("fails-on-many", 2, lambda t: FailsOnMany("contains")))
+sv.register_domain(sv.DomainKind("wrong-on-many", 2, lambda t: FailsOnMany("wall_distance")))
 sv.register_domain(sv.DomainKind("broken-inside", 2, lambda t: BrokenInside()))
 sv.register_domain(sv.DomainKind("scalar-distance", 2, lambda t: ScalarDistance()))
 sv.register_domain(sv.DomainKind("failing", 2, _refuse))
@@ -239,6 +259,11 @@ def test_the_command_line_loads_a_plugin_domain_for_itself_and_its_workers(plugi
     (lambda s: s.replace(_DOMAIN, 'kind = "broken-inside"'),
      "domain.kind: the 'broken-inside' geometry's contains raised RuntimeError: my contains "
      "is broken"),
+    # a traceback from particles.fill, in a task, past the checks of validation
+    (lambda s: s.replace(_DOMAIN, 'kind = "fails-on-many"'),
+     "the 'fails-on-many' geometry's contains raised RuntimeError: not on so many points"),
+    (lambda s: s.replace(_DOMAIN, 'kind = "wrong-on-many"'),
+     "the 'wrong-on-many' geometry's wall_distance gives shape (3,) for"),
     (lambda s: s.replace(_DOMAIN, 'kind = "scalar-distance"'),
      "domain.kind: the 'scalar-distance' geometry's wall_distance gives shape () for 3 points"),
     (lambda s: s.replace(_DOMAIN, 'kind = "failing"'),
