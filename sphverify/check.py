@@ -145,6 +145,9 @@ def score(scene, dumps: list[Dump], kernel: str, code: str = "dump",
     levels = []
     for i, d in enumerate(dumps):
         hi = h[i] if h is not None else d.h
+        if d.h is not None and abs(hi - d.h) > 1e-12 * d.h:
+            raise DumpError(f"{d.path}: --h gives h = {hi:g}, the file carries h = {d.h:g} "
+                            "(--h is for dumps that carry none)")
         if hi is None:
             raise DumpError(f"{d.path}: no smoothing length h in the file: give --h")
         levels.append(hi)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .paths import PathError, read_bounded
+from .paths import PathError, meshio_quietly, read_bounded
 
 __all__ = ["DumpError", "Dump", "OPERATORS", "read_dump", "operator_of"]
 
@@ -83,6 +83,13 @@ def _columns(names: list[str], data: np.ndarray) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _same_h(h: float | None, new: float, where: str) -> float:
+    """``new``, unless the dump gave another h already (a dump is one resolution)."""
+    if h is not None and abs(new - h) > 1e-12 * max(abs(h), abs(new)):
+        raise DumpError(f"{where} give two smoothing lengths, h = {h:g} and {new:g}")
+    return new
+
+
 def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], float | None]:
     try:
         text = read_bounded(path, MAX_DUMP_BYTES, "dump").decode("utf-8")
@@ -94,7 +101,7 @@ def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], float | None]:
         if line.lstrip().startswith("#"):
             m = _H.match(line.strip())
             if m:
-                h = _float(m.group(1), "h")
+                h = _same_h(h, _float(m.group(1), "h"), "two '# h' lines")
         elif line.strip():
             body.append(line)
     rows = list(csv.reader(io.StringIO("\n".join(body))))
@@ -131,9 +138,10 @@ def _read_meshio(path: Path, dim: int) -> tuple[dict[str, np.ndarray], float | N
     import meshio
 
     try:
-        mesh = meshio.read(path)
-    except Exception as e:  # noqa: BLE001 -- meshio raises many kinds for unreadable files
-        raise DumpError(f"meshio cannot read it ({type(e).__name__}: {e})") from None
+        with meshio_quietly():
+            mesh = meshio.read(path)
+    except PathError as e:
+        raise DumpError(f"meshio cannot read it ({e})") from None
     arrays = {name: np.asarray(v, dtype=float) for name, v in mesh.point_data.items()}
     arrays["x"] = np.asarray(mesh.points, dtype=float)[:, :dim]
     h = mesh.field_data.get("h")
@@ -194,7 +202,7 @@ def read_dump(path: str | Path, dim: int) -> Dump:
             if each.shape != (n,) or np.ptp(each) > 1e-12 * np.abs(each).max():
                 raise DumpError("the array 'h' is not one value for every particle (check "
                                 "takes one resolution per dump)")
-            h = _float(each[0], "h")
+            h = _same_h(h, _float(each[0], "h"), "the array 'h' and the file's own h")
         values = {}
         for name, a in arrays.items():
             if operator_of(name) is None:

@@ -12,7 +12,9 @@ makes one there (:func:`sweep`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import os
 import re
 import shutil
@@ -20,7 +22,8 @@ import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["NAME", "PathError", "is_name", "slug", "one_line", "read_bounded", "check_output",
+__all__ = ["NAME", "PathError", "is_name", "slug", "one_line", "read_bounded", "meshio_quietly",
+           "check_output",
            "check_file", "write_text", "temp_dir", "sweep", "replace_files"]
 
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,79}")   # a scene name: one short word
@@ -94,6 +97,23 @@ def read_bounded(path: str | Path, max_bytes: int, what: str) -> bytes:
     if len(data) > max_bytes:
         raise PathError(f"{path}: larger than a {what} can be (limit {max_bytes / 1e6:g} MB)")
     return data
+
+
+@contextlib.contextmanager
+def meshio_quietly():
+    """A block that reads a file with meshio (and converts it): meshio prints to the terminal
+    and calls sys.exit on some unreadable files (an unknown format, a VTU that is not XML), so
+    here what it says is kept, and any failure is one PathError line: what meshio said, else
+    the first line of the exception."""
+    said = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            yield
+    except (Exception, SystemExit) as exc:
+        text = str(exc).strip()
+        why = " ".join(said.getvalue().split()) or (text.splitlines()[0] if text else
+                                                     type(exc).__name__)
+        raise PathError(one_line(why)) from None
 
 
 def check_output(out: str | Path, folders: tuple[str, ...] = (), files: tuple[str, ...] = (),

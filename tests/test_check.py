@@ -183,6 +183,28 @@ def test_a_malformed_dump_is_one_line_and_exit_2(tmp_path, scene, capsys, text, 
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("name, text, args, message", [
+    # meshio printed "Error: Couldn't read file ..." and called sys.exit(1): exit 1, no message
+    ("bad.vtu", "<VTKFile>garbage", ["--h", "0.1"], "meshio cannot read it (Error: Couldn't"),
+    # the second h was taken, and the first forgotten
+    ("h2.csv", "# h = 0.1\n# h = 0.2\nx,y,volume,lap_u\n0.5,0.5,0.01,1\n", [],
+     "two '# h' lines give two smoothing lengths, h = 0.1 and 0.2"),
+    ("ha.csv", "# h = 0.1\nx,y,volume,h,lap_u\n0.5,0.5,0.01,0.2,1\n", [],
+     "the array 'h' and the file's own h give two smoothing lengths"),
+    ("hc.csv", "# h = 0.1\nx,y,volume,lap_u\n0.5,0.5,0.01,1\n", ["--h", "0.2"],
+     "--h gives h = 0.2, the file carries h = 0.1"),
+])
+def test_an_unreadable_dump_or_one_of_two_h_is_one_line_and_exit_2(tmp_path, scene, capsys,
+                                                                  name, text, args, message):
+    dump = tmp_path / name
+    dump.write_text(text)
+    assert main(["check", str(dump), "--scene", str(scene), *args, "--out",
+                 str(tmp_path / "o")]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and message in captured.err, captured.err
+    assert captured.out == "" and not (tmp_path / "o").exists()
+
+
 def test_shapes_and_h_are_checked(tmp_path, scene):
     dump = tmp_path / "d.csv"
     dump.write_text("x,y,volume,grad_u\n0.5,0.5,0.01,1\n")

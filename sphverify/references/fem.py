@@ -41,7 +41,6 @@ import contextlib
 import dataclasses
 import functools
 import hashlib
-import io
 import math
 import os
 import time
@@ -85,6 +84,7 @@ from skfem.io.meshio import from_meshio
 from skfem.quadrature import get_quadrature
 
 from ..fields import AnalyticField, FieldError, parse_expression
+from ..paths import PathError, meshio_quietly
 from . import corners, pointeval, refcache
 from .refestimate import P_MIN, reduction
 
@@ -564,14 +564,12 @@ def _read_mesh(domain: dict):
 @functools.lru_cache(maxsize=8)
 def _mesh_file_version(path: Path, mtime_ns: int, size: int):
     """:func:`_read_mesh`'s reading and checks, for one version (time, size) of the file."""
-    said = io.StringIO()
-    try:   # meshio prints to the terminal and calls sys.exit on an unknown format: keep it quiet
-        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+    try:
+        with meshio_quietly():
             raw = meshio.read(path)
             m = from_meshio(raw)
-    except (Exception, SystemExit) as exc:
-        why = " ".join(said.getvalue().split()) or _one_line(exc)
-        raise FEMError(f"cannot read mesh file {path}: {why}") from None
+    except PathError as exc:
+        raise FEMError(f"cannot read mesh file {path}: {exc}") from None
     if type(m) not in FAMILY:
         raise FEMError(f"mesh file {path}: {type(m).__name__} is not supported (simplex "
                        "meshes: line, triangle, triangle6, tetra)")
