@@ -120,13 +120,13 @@ DOMAINS: dict[str, DomainKind] = {}
 
 
 def register_domain(kind: DomainKind) -> DomainKind:
-    """Add ``kind`` to the registry (replacing one of the same name); a registration from a
-    user's module names that module as a plugin (``sphverify.plugins``), so process workers
-    load it."""
+    """Add ``kind`` to the registry (replacing a user's entry of the same name: the package's
+    own cannot be replaced); a registration from a user's module names that module as a plugin
+    (``sphverify.plugins``), so process workers load it."""
     if not isinstance(kind, DomainKind):
         raise TypeError(f"register_domain takes a DomainKind, got {type(kind).__name__}")
+    plugins.note(sys._getframe(1).f_globals.get("__name__"), "domain kind", kind.name)
     DOMAINS[kind.name] = kind
-    plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return kind
 
 

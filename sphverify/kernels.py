@@ -99,10 +99,11 @@ KERNELS: dict[str, Kernel] = {}
 
 
 def register_kernel(kernel: Kernel) -> Kernel:
-    """Add ``kernel`` to the registry (replacing one of the same name) and return it; a
-    registration from a user's module names that module as a plugin (``sphverify.plugins``)."""
+    """Add ``kernel`` to the registry (replacing a user's entry of the same name: the package's
+    own cannot be replaced) and return it; a registration from a user's module names that
+    module as a plugin (``sphverify.plugins``)."""
+    plugins.note(sys._getframe(1).f_globals.get("__name__"), "kernel", kernel.name)
     KERNELS[kernel.name] = kernel
-    plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return kernel
 
 

@@ -35,6 +35,7 @@ GROUP = "sphverify.plugins"
 _given: list[str] = []            # module names given to this process, in order
 _hashes: dict[str, str] = {}      # every plugin module loaded -> sha256 of its source
 _entry_points_loaded = False
+_builtin: set[tuple[str, str]] = set()   # (registry, name) of the package's own entries
 
 
 class PluginError(ImportError):
@@ -73,13 +74,25 @@ def load(names) -> None:
             _given.append(name)
 
 
-def note(module: str | None) -> None:
+def note(module: str | None, registry: str | None = None, key: str | None = None) -> None:
     """Name the module a registration (``register_treatment``, ``register_operator``,
     ``register_kernel``, ``register_domain``) was made from as a plugin of this process, as
     :func:`load` would: a script that imports its own module and runs with
     ``executor="processes"`` needs nothing more. The package's own modules and ``__main__``
-    (not importable by name: move the registration into a module) are left out."""
-    if not module or module == "__main__" or module.split(".")[0] == "sphverify":
+    (not importable by name: move the registration into a module) are left out.
+
+    With ``registry`` and ``key`` (the entry's name), an entry of the package's own may not be
+    replaced from outside it (ValueError; a plugin's import turns it into a PluginError): rows
+    under a built-in name carry the package's code hash, which the gate trusts, so another
+    code's numbers must carry a name of their own."""
+    own = bool(module) and module.split(".")[0] == "sphverify"
+    if registry is not None:
+        if own:
+            _builtin.add((registry, key))
+        elif (registry, key) in _builtin:
+            raise ValueError(f"the {registry} '{key}' is the package's own: a plugin cannot "
+                             "replace it (register yours under a name of its own)")
+    if not module or module == "__main__" or own:
         return
     if module not in _given:
         _given.append(module)

@@ -158,6 +158,36 @@ def test_a_registration_in_main_or_in_the_package_names_no_plugin(monkeypatch):
     assert plugins.given() == []
 
 
+@pytest.mark.parametrize("registration, registry, key", [
+    ('from sphverify.kernels import get_kernel\nk = get_kernel("cubic")\n'
+     'sv.register_kernel(sv.Kernel("cubic", k.radius_scale, k.w, k.dwdq, k.norm))', "kernel",
+     "cubic"),
+    ('sv.register_treatment(sv.Treatment("shepard", "a copy", sources=()))', "treatment",
+     "shepard"),
+    ('from sphverify.operators import get_operator, register_operator\n'
+     'register_operator(get_operator("interpolation", "plain"))', "operator",
+     "interpolation/plain"),
+    ('from sphverify.domains import get_domain\nsv.register_domain(get_domain("rectangle"))',
+     "domain kind", "rectangle"),
+])
+def test_a_plugin_cannot_replace_an_entry_of_the_package(plugin_dir, monkeypatch, registration,
+                                                         registry, key):
+    """A plugin that registered "cubic" or "shepard" replaced the package's own, silently: its
+    rows carried the built-in name and the package's code hash, which the gate trusts."""
+    from sphverify import domains, kernels, operators
+
+    for module, name in ((kernels, "KERNELS"), (operators, "OPERATORS"), (domains, "DOMAINS")):
+        monkeypatch.setattr(module, name, dict(getattr(module, name)))
+    before = (dict(kernels.KERNELS), dict(boundary.TREATMENTS), dict(operators.OPERATORS),
+              dict(domains.DOMAINS))
+    (plugin_dir / "svtest_replace.py").write_text(f"import sphverify as sv\n{registration}\n")
+    monkeypatch.delitem(sys.modules, "svtest_replace", raising=False)
+    with pytest.raises(plugins.PluginError, match=f"the {registry} '{key}' is the package's "
+                                                  "own: a plugin cannot replace it"):
+        plugins.load(["svtest_replace"])
+    assert (kernels.KERNELS, boundary.TREATMENTS, operators.OPERATORS, domains.DOMAINS) == before
+
+
 def test_plugins_given_before_and_after_the_subcommand_are_all_loaded(plugin_dir, capsys):
     """`--plugin A list --plugin B` once loaded B alone: the subcommand's list replaced the
     one given before it. A module that cannot load, named before the subcommand, is now the

@@ -99,10 +99,11 @@ TREATMENTS: dict[str, Treatment] = {}
 
 
 def register_treatment(t: Treatment) -> Treatment:
-    """Add ``t`` to the registry (replacing one of the same name); a registration from a user's
-    module names that module as a plugin (``sphverify.plugins``), so process workers load it."""
+    """Add ``t`` to the registry (replacing a user's entry of the same name: the package's own
+    cannot be replaced); a registration from a user's module names that module as a plugin
+    (``sphverify.plugins``), so process workers load it."""
+    plugins.note(sys._getframe(1).f_globals.get("__name__"), "treatment", t.name)
     TREATMENTS[t.name] = t
-    plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return t
 
 

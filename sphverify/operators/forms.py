@@ -200,10 +200,12 @@ OPERATORS: dict[tuple[str, str], OperatorForm] = {}
 
 
 def register_operator(form: OperatorForm) -> OperatorForm:
-    """Add ``form`` to the registry; a registration from a user's module names that module as a
-    plugin (``sphverify.plugins``), so process workers load it."""
+    """Add ``form`` to the registry (replacing a user's form of the same operator and variant:
+    the package's own cannot be replaced); a registration from a user's module names that
+    module as a plugin (``sphverify.plugins``), so process workers load it."""
+    plugins.note(sys._getframe(1).f_globals.get("__name__"), "operator",
+                 f"{form.operator}/{form.variant}")   # before: a refusal replaces nothing
     OPERATORS[(form.operator, form.variant)] = form
-    plugins.note(sys._getframe(1).f_globals.get("__name__"))
     return form
 
 
