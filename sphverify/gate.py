@@ -6,10 +6,10 @@ or ``*``, so that no pattern can leave a kernel out unseen; omitted keys match a
 ``level`` defaults to "discrete") and states:
 
 * ``verdict`` -- always;
-* ``order`` with a two-sided ``tol`` (default 0.15) -- required for ``consistent`` and
+* ``order`` with a two-sided ``tol`` (default 0.15, below 0.5) -- required for ``consistent`` and
   ``divergent``, the verdicts that carry an order;
 * ``floor`` (absolute, in the field's units) or ``floor_rel`` (relative to the case's scale)
-  with ``floor_tol`` (relative, default 0.25) -- required for ``saturated``, optional for
+  with ``floor_tol`` (relative, default 0.25, below 1) -- required for ``saturated``, optional for
   ``inconsistent`` and ``flat``;
 * ``source`` -- the derivation (a section of ``docs/theory.md``) or the paper.
 
@@ -54,6 +54,8 @@ KEYS = ("scene", "kernel", "operator", "variant", "treatment", "level", "path", 
 CASE_KEYS = ("scene", "kernel", "operator", "variant", "treatment", "level", "region", "norm")
 HEADLINE = {"norm": ("linf",), "region": ("band", "interior")}
 WITH_ORDER = ("consistent", "divergent")
+MAX_TOL = 0.5         # an accepted order lies nearer the expected p than p - 1 or p + 1
+MAX_FLOOR_TOL = 1.0   # |floor / expected - 1| <= 1 would accept a floor of zero
 WITH_FLOOR = ("saturated",)
 FLOOR_ALLOWED = ("saturated", "inconsistent", "flat")
 _FIELDS = {"verdict", "order", "tol", "floor", "floor_rel", "floor_tol", "source"}
@@ -142,21 +144,29 @@ def _entry(entry, where: str) -> Expectation:
         if kernel != "*" and any(c in kernel for c in "*?[]"):
             raise GateError(f"{where}: kernel must be kernel names or '*', not the pattern "
                             f"'{kernel}' (a pattern could leave a kernel out unseen)")
-    order, floor, floor_rel = (_number(entry, k, where) for k in ("order", "floor", "floor_rel"))
-    tol = _number(entry, "tol", where, positive=True)
-    floor_tol = _number(entry, "floor_tol", where, positive=True)
+    order = _number(entry, "order", where)
+    floor, floor_rel, tol, floor_tol = (_number(entry, k, where, positive=True)
+                                        for k in ("floor", "floor_rel", "tol", "floor_tol"))
+    if tol is not None and tol >= MAX_TOL:
+        raise GateError(f"{where}: tol = {tol:g} is too wide: an order it accepts must lie "
+                        f"nearer the expected one than an order one higher or lower "
+                        f"(tol < {MAX_TOL:g})")
+    if floor_tol is not None and floor_tol >= MAX_FLOOR_TOL:
+        raise GateError(f"{where}: floor_tol = {floor_tol:g} is too wide: a relative tolerance "
+                        f"of {MAX_FLOOR_TOL:g} or more accepts a floor of zero")
+    a = "an" if verdict[0] in "aeiou" else "a"
     if verdict in WITH_ORDER and order is None:
-        raise GateError(f"{where}: a '{verdict}' expectation needs an order (with tol)")
+        raise GateError(f"{where}: {a} '{verdict}' expectation needs an order (with tol)")
     if verdict not in WITH_ORDER and (order is not None or tol is not None):
-        raise GateError(f"{where}: a '{verdict}' case has no order; drop order/tol")
+        raise GateError(f"{where}: {a} '{verdict}' case has no order; drop order/tol")
     if floor is not None and floor_rel is not None:
         raise GateError(f"{where}: give floor or floor_rel, not both")
     has_floor = floor is not None or floor_rel is not None
     if verdict in WITH_FLOOR and not has_floor:
-        raise GateError(f"{where}: a '{verdict}' expectation needs its floor (floor or "
+        raise GateError(f"{where}: {a} '{verdict}' expectation needs its floor (floor or "
                         f"floor_rel, with floor_tol)")
     if (has_floor or floor_tol is not None) and verdict not in FLOOR_ALLOWED:
-        raise GateError(f"{where}: a '{verdict}' case has no floor; drop floor/floor_tol")
+        raise GateError(f"{where}: {a} '{verdict}' case has no floor; drop floor/floor_tol")
     match.setdefault("level", ("discrete",))
     return Expectation(match, verdict, source.strip(), order, 0.15 if tol is None else tol,
                        floor, floor_rel, 0.25 if floor_tol is None else floor_tol)
