@@ -75,6 +75,7 @@ MARGIN = 1.25                                # building and measuring a form's t
 DEFAULT_MAX_MEMORY = 8 * 2**30                # all the workers of a run together
 _BALL = {1: 2.0, 2: math.pi, 3: 4.0 * math.pi / 3.0}
 _UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+MAX_SIZE = 2.0**60                             # an exbibyte: past any machine
 
 
 @dataclass(frozen=True)
@@ -94,7 +95,11 @@ def parse_size(text: str) -> int:
                      str(text), re.IGNORECASE)
     if not m or float(m.group(1)) <= 0:
         raise ValueError(f"--max-memory: expected a size like 8G or 512M, got '{text}'")
-    return int(float(m.group(1)) * _UNITS[m.group(2).upper()])
+    size = float(m.group(1)) * _UNITS[m.group(2).upper()]
+    if not math.isfinite(size) or size > MAX_SIZE:      # 1e400 overflowed int()
+        raise ValueError(f"--max-memory: {text} is more than any machine has (at most "
+                         f"{MAX_SIZE / 2**50:g} PiB)")
+    return int(size)
 
 
 def default_max_memory() -> int:
