@@ -59,11 +59,11 @@ def _norms(err, volume, mask) -> tuple[float, float]:
     return float(err[mask].max()), float(np.sqrt(np.sum(volume[mask] * err[mask] ** 2)))
 
 
-def _check_particles(domain, dump: Dump, h: float, dim: int) -> None:
+def _check_particles(domain, dump: Dump, h: float, dim: int, size: float) -> None:
     """Refuse, in one DumpError line, a dump that does not discretise the scene's domain at its
     h: particles outside the domain (beyond round-off of its size), two particles at one place,
-    or an h below the particle spacing (h/eps < 1, as a scene's levels are refused)."""
-    size = float(np.max(np.asarray(domain.hi) - np.asarray(domain.lo)))
+    or an h below the particle spacing (h/eps < 1, as a scene's levels are refused); ``size``:
+    the domain's largest extent."""
     x = dump.x
     inside = domain.contains(x)
     if not inside.all():   # a particle on the wall, moved off it by round-off, is in
@@ -85,10 +85,10 @@ def _check_particles(domain, dump: Dump, h: float, dim: int) -> None:
 
 def _rows(scene, dump: Dump, h: float, kernel: str, code: str, flds: dict) -> list[dict]:
     domain = make_domain(scene.domain)
-    _check_particles(domain, dump, h, scene.dim)
+    length = float(np.max(np.asarray(domain.hi) - np.asarray(domain.lo)))
+    _check_particles(domain, dump, h, scene.dim, length)
     band = domain.wall_distance(dump.x) < get_kernel(kernel).support(h)
     regions = {"band": band, "interior": ~band, "all": np.ones(len(band), bool)}
-    length = float(np.max(np.asarray(domain.hi) - np.asarray(domain.lo)))
     eps = _spacing(dump, scene.dim)
     rows = []
     for name, got in sorted(dump.values.items()):
