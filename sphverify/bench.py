@@ -41,7 +41,7 @@ import scipy
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from . import jit, neighbors, operators, study
+from . import allocator, jit, neighbors, operators, study
 from .geometry import Box
 from .kernels import compiled_shape, get_kernel, shape_pair
 from .particles import fill
@@ -392,34 +392,17 @@ def _warm_up() -> float:
     return time.perf_counter() - t0
 
 
-def _steady_allocator() -> bool:
-    """Keep freed memory in this process (glibc: no mmap for large blocks, no trimming), as a
-    long-running code's steady state does; False where that cannot be set (not glibc).
-
-    By default glibc gives every large array its own mapping and returns it when freed, until
-    its dynamic threshold has grown past the array; each call until then faults in fresh pages,
-    and a threaded pass pays that most: the threaded fused block at 1e5 took 0.075-0.126 s for
-    its 2nd to 7th calls and 0.031 s after, 0.024 s from the 2nd call with the pages kept. The
-    ratios would then depend on which stage came first. The memory section runs in a child
-    process with the defaults."""
-    import ctypes
-
-    try:
-        libc = ctypes.CDLL(None)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    m_trim_threshold, m_mmap_max = -1, -4
-    return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, 2**30))
-
-
 def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True,
         keep_freed_memory: bool = False) -> dict:
     """Benchmark every size in ``sizes`` (particle counts, rounded to a square lattice).
 
-    ``keep_freed_memory``: :func:`_steady_allocator` first. It changes the allocator for the
-    rest of the process, so only a process that ends with the bench asks for it (the
-    ``bench`` command does; a test or a notebook calling this keeps its allocator).
+    ``keep_freed_memory``: :func:`allocator.keep_freed_memory` first, as a long-running code's
+    steady state keeps memory (the threaded fused block at 1e5 took 0.075-0.126 s for its 2nd to
+    7th calls as glibc starts, 0.024 s from the 2nd call with freed pages kept: the ratios would
+    depend on which stage came first). It changes the allocator for the rest of the process, so
+    only a process that ends with the bench asks for it (the ``bench`` command does; a test or a
+    notebook calling this keeps its allocator); the memory section runs in a child process with
+    the defaults.
 
     Returns
     -------
@@ -436,7 +419,7 @@ def run(sizes=(1e4, 1e5, 1e6), memory_sizes: bool = True,
         points, or None).
     """
     sizes = [int(s) for s in sizes]
-    steady = _steady_allocator() if keep_freed_memory else False
+    steady = allocator.keep_freed_memory() if keep_freed_memory else False
     warmup = _warm_up()
     result = {
         "machine": {"cpu_count": os.cpu_count(), "numba_threads": numba.get_num_threads(),

@@ -322,7 +322,7 @@ def test_a_serial_run_keeps_freed_memory_for_its_next_array():
     run's process keeps it (as the workers do, by their environment)."""
     code = """
 import resource, numpy as np
-from sphverify.study.sweep import _keep_freed_memory
+from sphverify.allocator import keep_freed_memory
 def faults():
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 def again():
@@ -332,7 +332,7 @@ def again():
         a = np.ones(25_000_000); del a
     return (faults() - f) / 5
 before = again()
-_keep_freed_memory()
+keep_freed_memory()
 again()
 print(before, again())
 """

@@ -288,7 +288,7 @@ def test_a_numerical_failure_is_a_failed_row_not_a_traceback(monkeypatch):
 
 def test_the_worker_environment_is_set_for_the_pool_and_taken_back(monkeypatch):
     """Spawned workers start without numpy's huge-page advice and with glibc keeping freed
-    memory (study.sweep.WORKER_ENVIRONMENT); a value the user set is kept, and the parent's
+    memory (allocator.WORKER_ENVIRONMENT); a value the user set is kept, and the parent's
     environment is as before once the pool is gone."""
     from sphverify.study import sweep
 

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from .. import analysis, budget, cachedir, plugins, taskcache, twoscale
+from .. import allocator, analysis, budget, cachedir, plugins, taskcache, twoscale
 from ..geometry import make_domain
 from ..kernels import get_kernel
 from ..paths import sweep
@@ -280,73 +280,11 @@ def _executor_of(executor):
     return executor
 
 
-# The environment a worker process starts in (a variable the user has set is left as it is).
-# Most arrays of a case are per-pair tables of tens to hundreds of MB that live for one operator.
-# glibc serves each from a fresh mmap and returns it on free, so every one is page-faulted in
-# anew, and numpy asks for transparent huge pages on them, so each fault may first compact
-# memory. Measured on the default suite, cold, 2 workers: 3 min 07 s as is, 2 min 47 s without
-# numpy's huge-page advice, 2 min 37 s with glibc also keeping freed memory for reuse (system
-# time 57 s -> 26 s). The threshold below which glibc takes memory from its heap, not from mmap,
-# must lie above the largest such array: at 32 MB a 200 MB array still costs ~800 page faults on
-# every allocation, at 2 GiB none (measured; glibc 2.36 takes any value that fits a C int).
-# A worker then holds its largest case's memory until it exits, which is what the memory budget
-# (``budget``) already charges it.
-WORKER_ENVIRONMENT = {"NUMPY_MADVISE_HUGEPAGE": "0",
-                      "MALLOC_MMAP_THRESHOLD_": str(2**31 - 1),
-                      "MALLOC_TRIM_THRESHOLD_": str(2**31 - 1)}
-
-
-_MALLOPT = {"MALLOC_MMAP_THRESHOLD_": -3, "MALLOC_TRIM_THRESHOLD_": -1}   # glibc's M_ numbers
-
-
-def _keep_freed_memory() -> None:
-    """The glibc settings of :data:`WORKER_ENVIRONMENT` in this process, by ``mallopt`` (glibc
-    reads the variables only when the process starts), for a serial run; a variable the user has
-    set, or a C library other than glibc, is left alone. From then on this process keeps freed
-    memory for reuse: it holds its largest case's memory until it exits (glibc has no call back
-    to its adaptive threshold). Measured on square-2d, serial, one thread, twice each: 29-31 s
-    as glibc starts (system time 8-8.6 s), 22.6-22.8 s so (system time 1.8 s)."""
-    import ctypes
-    import ctypes.util
-    import platform
-
-    if platform.libc_ver()[0] != "glibc":
-        return
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c"))
-    except OSError:
-        return
-    for name, param in _MALLOPT.items():
-        if name not in os.environ:
-            libc.mallopt(param, int(WORKER_ENVIRONMENT[name]))
-
-
-@contextlib.contextmanager
-def _serial_memory():
-    """The memory settings a worker starts with, for a serial run in this process: glibc keeps
-    freed memory (:func:`_keep_freed_memory`), and numpy's huge-page advice is off while the
-    run computes (numpy reads NUMPY_MADVISE_HUGEPAGE only when it is imported, so here it is
-    numpy's own switch); the user's NUMPY_MADVISE_HUGEPAGE, when set, is left to decide.
-    Measured on catalogue-annulus, serial, one thread: 35-39 s with the advice, 27-30 s
-    without (system time 10-11 s -> 4.5-4.9 s)."""
-    _keep_freed_memory()
-    toggle = getattr(getattr(np, "_core", None) and np._core.multiarray,
-                     "_set_madvise_hugepage", None)
-    if toggle is None or "NUMPY_MADVISE_HUGEPAGE" in os.environ:
-        yield
-        return
-    previous = toggle(False)
-    try:
-        yield
-    finally:
-        toggle(previous)
-
-
 @contextlib.contextmanager
 def _worker_environment():
-    """:data:`WORKER_ENVIRONMENT` in os.environ while the block runs (spawned workers start
-    from it), the previous values back afterwards."""
-    added = {k: v for k, v in WORKER_ENVIRONMENT.items() if k not in os.environ}
+    """:data:`allocator.WORKER_ENVIRONMENT` in os.environ while the block runs (spawned workers
+    start from it), the previous values back afterwards."""
+    added = {k: v for k, v in allocator.WORKER_ENVIRONMENT.items() if k not in os.environ}
     os.environ.update(added)
     try:
         yield
@@ -368,7 +306,8 @@ def _mapper(executor: str | Executor, workers: int, vtu: str | None, size=None,
     dies (killed, out of memory) is a RunError."""
     if executor == "serial":
         warm_up()
-        with _serial_memory():
+        allocator.keep_freed_memory()     # the workers' settings, in this process
+        with allocator.no_huge_pages():
             yield _Deferred
         return
     code = {"code": code_hash()}       # each task names the code it is meant for (_run_one)
