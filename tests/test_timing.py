@@ -54,3 +54,26 @@ def test_rows_carry_setup_assembly_and_evaluation_apart(make_scene_dict):
         (res.setup_s + res.assembly_s + res.eval_s).to_numpy(), rel=1e-12)
     # one set-up per level, shared by the treatments of that level
     assert (res.groupby("h").setup_s.nunique() == 1).all()
+
+
+@pytest.mark.parametrize("role, repeats", [("main", 3), ("companion", 1), ("map", 1)])
+def test_only_a_main_row_times_its_evaluation_by_repeats(make_scene_dict, monkeypatch, role,
+                                                         repeats):
+    """A companion or a map cell is evidence for a verdict, never a point of the
+    work-precision figures or the cost table: its one evaluation is its time."""
+    from sphverify.study import measure
+
+    asked = []
+
+    def median(fn, repeats=3, budget=0.25):
+        asked.append(repeats)
+        fn()
+        return 1.0
+
+    monkeypatch.setattr(measure, "median_seconds", median)
+    scene = make_scene_dict(study={"operators": ["laplacian/morris"],
+                                   "treatments": ["truncation", "shepard"]})
+    rows = measure.run_task({"scene": scene, "kernel": scene["discretization"]["kernels"][0],
+                             "level": "discrete", "resolution": 0, "role": role})
+    assert len(rows) == 2 and asked == [repeats] * 2
+    assert all(r["role"] == role and r["eval_s"] == 1.0 for r in rows)

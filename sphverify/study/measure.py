@@ -30,8 +30,10 @@ def run_task(task: dict) -> list[dict]:
     ``"operator/variant"``), ``quadrature`` (cells per h of the continuous level),
     ``band_only`` (evaluate at the band particles alone, as the scene's ``targets = "band"``
     does: the interior and "all" norms are then nan), ``role`` (``"main"``,
-    ``"companion"`` or ``"map"``, copied to every row), ``plugins`` (module names to import
-    first: :mod:`sphverify.plugins`).
+    ``"companion"`` or ``"map"``, copied to every row; the evaluation of a main row is timed
+    as the median of repeats, that of a companion or a map cell, evidence for a verdict and
+    never a point of the work-precision figures or the cost table, by its one call),
+    ``plugins`` (module names to import first: :mod:`sphverify.plugins`).
     """
     plugins.load(task.get("plugins", ()))
     scene = task_scene(task["scene"])
@@ -52,6 +54,7 @@ def run_task(task: dict) -> list[dict]:
     provenance = {"version": __version__, "code": code_hash(),
                   "scene_hash": scene_hash(task["scene"]), "role": task.get("role", "main")}
     rows, shared = [], [({}, {}) for _ in setups]
+    repeats = 3 if provenance["role"] == "main" else 1    # timed calls of each evaluation
     names = task.get("treatments") or scene.treatments
     maps = {t: [{} for _ in setups] for t in names}
     extensions = {}                  # (treatment, acts_on) -> the extension's deviation columns
@@ -66,7 +69,7 @@ def run_task(task: dict) -> list[dict]:
             treatment = boundary.get_treatment(tname)
             try:
                 row.update(_measure(form, treatment, setups, flds[form.acts_on], conditions,
-                                    regions, shared, maps[tname], arrays[tname]))
+                                    regions, shared, maps[tname], arrays[tname], repeats))
                 if (tname, form.acts_on) not in extensions:
                     extensions[(tname, form.acts_on)] = _extension(
                         treatment, s, flds[form.acts_on], conditions,
@@ -188,10 +191,11 @@ def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
 
 def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.Conditions,
              regions: dict, shared: list[tuple[dict, dict]], maps: list[dict],
-             arrays: dict) -> dict:
+             arrays: dict, repeats: int = 3) -> dict:
     """The error columns of one operator form under one treatment. ``setups`` is the particle
     setup, and for the continuous level also the 3-point quadrature whose difference from the
-    5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each."""
+    5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each;
+    ``repeats``: the most timed calls of the evaluation (:func:`median_seconds`)."""
     s = setups[0]
     op, vmaps, t_assemble, memo = _operator(form, treatment, s, field, conditions, shared[0],
                                             maps[0])
@@ -200,7 +204,7 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
     settled = settle(op, vmaps)
     values = []                 # the values are those of the timed calls (closure.evaluate's)
     t_eval = median_seconds(lambda: values.append(
-        settled.apply([m.apply(u_src) for m in vmaps], u_own)))
+        settled.apply([m.apply(u_src) for m in vmaps], u_own)), repeats)
     got = values[0]
     quad_err = None
     if len(setups) > 1:
