@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 import tomllib
 
-from .analysis import NORMS, REGIONS, VERDICTS
+from .analysis import GROUP_KEYS, NORMS, REGIONS, VERDICTS, orders_table
 from .paths import PathError, one_line, read_bounded
 
 __all__ = ["Expectation", "GateError", "load_expected", "read_orders", "check", "gate",
@@ -298,8 +298,6 @@ def read_results(path: str | Path) -> pd.DataFrame:
         results = pd.read_csv(io.StringIO(text), low_memory=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as e:
         raise GateError(f"{path}: not a readable CSV table ({one_line(str(e))})") from None
-    from .analysis import GROUP_KEYS
-
     need = (*GROUP_KEYS, "status", "abscissa", *(f"{q}_{norm}_{region}" for q in ("err", "rel")
                                                  for norm in NORMS for region in REGIONS))
     missing = [c for c in need if c not in results.columns]
@@ -315,8 +313,6 @@ def follows(orders: pd.DataFrame, results: pd.DataFrame, where: str = "orders.cs
     must hold the same cases with the same verdict, order and floor (to 1e-9 relative: the
     numbers round-trip through the CSV files exactly). A verdict edited by hand, a case added
     or dropped, or the orders of another run beside these results are refused."""
-    from .analysis import orders_table
-
     try:
         again = orders_table(results)
     except (KeyError, TypeError, ValueError) as e:
