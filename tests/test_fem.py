@@ -519,6 +519,14 @@ def test_the_cli_refuses_an_oversized_reference_with_exit_2(tmp_path, capsys):
     # skfem keeps x and y: this roof was read as the flat square beneath it
     ([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.5, 0.5, 0.3]],
      [[0, 1, 4], [1, 3, 4], [3, 2, 4], [2, 0, 4]], "do not lie in one plane .the nodes' z"),
+    # a node of no element: a row without a term in the stiffness matrix (it also widened the
+    # particles' bounding box to the stray node)
+    ([[0, 0], [1, 0], [0, 1], [50, 50]], [[0, 1, 2]], "1 node.s. belong to no element .the "
+     "first: node 3 at .50.0, 50.0.."),
+    # overlapping or repeated elements: the assembly counted the overlap twice, silently
+    ([[0, 0], [1, 0], [0, 1], [1, 1]], [[0, 1, 2], [1, 3, 2], [0, 1, 3]],
+     "elements' area 1.5 exceeds the 0.5 their boundary encloses: elements overlap or repeat"),
+    ([[0, 0], [1, 0], [0, 1], [1, 1]], [[0, 1, 2], [1, 3, 2], [2, 1, 0]], "overlap or repeat"),
 ])
 def test_a_degenerate_or_non_finite_mesh_is_one_line(tmp_path, points, cells, match):
     """A repeated node gave "Factor is exactly singular" from the solve, a NaN node a traceback
@@ -530,6 +538,37 @@ def test_a_degenerate_or_non_finite_mesh_is_one_line(tmp_path, points, cells, ma
     with pytest.raises(FEMError, match=match) as info:
         fem.build_mesh({"kind": "mesh", "file": str(path)})
     assert "\n" not in str(info.value)
+
+
+def test_an_element_of_a_node_the_file_lacks_is_one_line(tmp_path):
+    """An IndexError traceback from the check of the elements' measures."""
+    path = tmp_path / "bad.vtu"
+    p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    meshio.write(path, meshio.Mesh(p, [("triangle", np.array([[0, 1, 7]]))]))
+    with pytest.raises(FEMError, match="element 0 refers to node 7, and the file has 3 nodes"):
+        fem.build_mesh({"kind": "mesh", "file": str(path)})
+
+
+@pytest.mark.parametrize("mesh", ["square-p1", "square-p2", "holed", "cube", "interval"])
+def test_a_proper_mesh_encloses_its_elements(mesh):
+    """The overlap check is not a refusal of every mesh: its boundary's enclosed measure is the
+    elements' sum on meshes with a hole, of quadratic elements, in 1-3 D."""
+    from skfem import MeshLine, MeshTet, MeshTri, MeshTri2
+
+    m = {"square-p1": lambda: MeshTri.init_sqsymmetric().refined(2),
+         "square-p2": lambda: MeshTri2.from_mesh(MeshTri.init_sqsymmetric().refined(2)),
+         "holed": lambda: _holed(),
+         "cube": lambda: MeshTet.init_tensor(*[np.linspace(0, 1, 4)] * 3),
+         "interval": lambda: MeshLine(np.linspace(0, 2, 7))}[mesh]()
+    fem._check_overlap(m, "mesh")
+
+
+def _holed():
+    from skfem import MeshTri
+
+    m = MeshTri.init_tensor(np.linspace(0, 3, 4), np.linspace(0, 3, 4))
+    centre = np.abs(m.p[:, m.t].mean(axis=1) - 1.5).max(axis=0) < 0.5
+    return MeshTri(m.p, m.t[:, ~centre]).remove_unused_nodes()
 
 
 @pytest.mark.parametrize("data, match", [

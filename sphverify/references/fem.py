@@ -577,10 +577,12 @@ def _mesh_file_version(path: Path, mtime_ns: int, size: int):
     if dropped.size and np.isfinite(dropped).all() and np.ptp(dropped, axis=0).max() > 1e-12 * (
             1.0 + np.abs(raw.points).max()):
         axis = "xyz"[m.dim() + int(np.argmax(np.ptp(dropped, axis=0)))]
-        raise FEMError(f"mesh file {path}: its {m.dim()}-D cells do not lie in one plane "
-                       f"(the nodes' {axis} varies): a surface or curve in space bounds no domain")
+        where = "on one line" if m.dim() == 1 else "in one plane"
+        raise FEMError(f"mesh file {path}: its {m.dim()}-D cells do not lie {where} (the "
+                       f"nodes' {axis} varies): a surface or curve in space bounds no domain")
     if not np.isfinite(m.p).all():
         raise FEMError(f"mesh file {path}: a node's coordinates are not finite numbers")
+    _check_connectivity(m, path)
     flat = np.flatnonzero(~_proper(m))
     if flat.size:
         what = {1: "length", 2: "area", 3: "volume"}[m.dim()]
@@ -589,7 +591,57 @@ def _mesh_file_version(path: Path, mtime_ns: int, size: int):
                        "a degenerate mesh bounds no domain")
     if m.boundary_facets().size == 0:
         raise FEMError(f"mesh file {path} has no boundary facets (a closed surface?)")
+    _check_overlap(m, path)
     return m
+
+
+def _check_connectivity(m, path) -> None:
+    """Refuse (FEMError) elements that name a node the file does not have, and nodes that
+    belong to no element (each would be an equation without a term: a singular stiffness
+    matrix)."""
+    n, t = m.p.shape[1], m.t[:m.dim() + 1]
+    outside = (t < 0) | (t >= n)
+    if outside.any():
+        e = int(np.flatnonzero(outside.any(axis=0))[0])
+        raise FEMError(f"mesh file {path}: element {e} refers to node {int(t[outside][0])}, "
+                       f"and the file has {n} nodes")
+    used = np.zeros(n, bool)
+    used[t.ravel()] = True
+    if isinstance(m, (MeshTri2, MeshTet2)):     # the midpoint nodes follow the vertices
+        used[m.nvertices:] = True
+    if not used.all():
+        k = int(np.flatnonzero(~used)[0])
+        raise FEMError(f"mesh file {path}: {int((~used).sum())} node(s) belong to no element "
+                       f"(the first: node {k} at {np.round(m.p[:, k], 6).tolist()}); remove "
+                       "them")
+
+
+def _check_overlap(m, path, tol: float = 1e-8) -> None:
+    """Refuse (FEMError) elements that overlap or repeat: their measures add up to more than
+    the boundary encloses. The boundary is the facets that one element alone has, each oriented
+    by its element (the side of its opposite vertex), and the measure it encloses is, by the
+    divergence theorem, sum_f s_f det(v_f,1, ..., v_f,d) / d! over them (the signed cones from
+    the nodes' centroid); a conforming mesh without overlaps has exactly its elements' sum,
+    to round-off, holes and several pieces included. The assembly would count an overlap twice
+    and solve another problem without a word."""
+    d = m.dim()
+    t = m.t[:d + 1]
+    p = m.p - m.p.mean(axis=1, keepdims=True)
+    facets = np.concatenate([np.delete(t, j, axis=0) for j in range(d + 1)], axis=1)
+    opposite = np.concatenate(list(t))
+    _, at, count = np.unique(np.sort(facets, axis=0), axis=1, return_inverse=True,
+                             return_counts=True)
+    alone = count[at.ravel()] == 1
+    v, w = p[:, facets[:, alone]], p[:, opposite[alone]]       # (dim, d, nb), (dim, nb)
+    side = np.sign(np.linalg.det(np.moveaxis(v - w[:, None, :], -1, 0)))
+    enclosed = float(np.sum(side * np.linalg.det(np.moveaxis(v, -1, 0)))) / math.factorial(d)
+    cells = p[:, t]
+    total = float(np.abs(np.linalg.det(np.moveaxis(cells[:, 1:] - cells[:, :1], -1, 0))).sum()
+                  ) / math.factorial(d)
+    if abs(total - enclosed) > tol * total:
+        what = {1: "length", 2: "area", 3: "volume"}[d]
+        raise FEMError(f"mesh file {path}: its elements' {what} {total:.6g} exceeds the "
+                       f"{enclosed:.6g} their boundary encloses: elements overlap or repeat")
 
 
 def _proper(m, tol: float = 1e-10) -> np.ndarray:
