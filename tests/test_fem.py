@@ -576,6 +576,9 @@ def _holed():
     ({"dirichlet": {"back": "1"}, "neumann": "0"}, "unknown boundary tag 'back'"),
     ({"dirichlet": {"left": "1"}}, "boundary facets have no condition"),
     ({"exact": "x*y", "degree": 9}, "no degree-9 Lagrange element"),
+    # the mean-value constraint absorbed the imbalance: the solution of -lap u = f - 1, silently
+    ({"f": "1", "neumann": "0"}, "pure Neumann data must balance.*here it is 1 "),
+    ({"f": "0", "neumann": {"left": "1", "*": "0"}}, "pure Neumann data must balance"),
 ])
 def test_a_problem_the_solve_would_refuse_is_refused_before_it(data, match, monkeypatch):
     """These were found by the solve in a worker, after the scene had been accepted; the
@@ -583,6 +586,33 @@ def test_a_problem_the_solve_would_refuse_is_refused_before_it(data, match, monk
     problem = ReferenceProblem("poisson", SQUARE, **data)
     monkeypatch.setattr(fem, "solve_discrete", lambda *a, **k: pytest.fail("solved"))
     with pytest.raises(FEMError, match=match):
+        fem.check_problem(problem)
+
+
+@pytest.mark.parametrize("domain, f, g", [
+    (SQUARE, "exp(3*x)*cos(pi*y)", "0"),
+    # balanced data whose coarsest P2 ball has an imbalance of 9e-6 of its own, its geometry's
+    ({"kind": "ball", "center": [0, 0, 0], "radius": 1.0}, "-2",
+     "x*(exp(x)*sin(y) + 2*x) + y*exp(x)*cos(y) + 0*z"),
+])
+def test_balanced_pure_neumann_data_are_accepted(domain, f, g):
+    fem.check_problem(ReferenceProblem("poisson", domain, f=f, neumann=g))
+
+
+@pytest.mark.parametrize("velocity, refused", [
+    (["x", "0"], True),                       # 1 in through no wall, out through x = 1
+    (["4*y*(1 - y)", "0"], False),            # Poiseuille: in at x = 0, out at x = 1
+    (["sin(pi*x)*cos(pi*y)", "-cos(pi*x)*sin(pi*y)"], False),
+])
+def test_stokes_velocity_data_with_a_net_flux_are_refused(velocity, refused):
+    """A velocity whose boundary data carry a net flux can be no divergence-free field: the
+    solve returned one with errors of 70 in values of 1, for the estimate alone to tell."""
+    problem = ReferenceProblem("stokes", SQUARE, velocity=velocity)
+    if refused:
+        with pytest.raises(FEMError, match="no net flux, oint v.n ds = 0 .div v = 0.; here it "
+                                           "is 1 "):
+            fem.check_problem(problem)
+    else:
         fem.check_problem(problem)
 
 

@@ -871,6 +871,59 @@ def check_problem(problem: ReferenceProblem) -> None:
             _element(mesh, problem.degree - 1)
     velocity = problem.velocity if problem.velocity is not None else problem.exact_velocity
     _conditions(mesh, {"dirichlet": velocity} if stokes else _scalar_specs(problem))
+    _check_balance(problem, mesh)
+
+
+BALANCE_TOL = 1e-6   # relative imbalance of the data, far above its quadrature's error
+
+
+def _check_balance(problem: ReferenceProblem, mesh) -> None:
+    """Refuse (FEMError) data that admit no solution by the divergence theorem: pure Neumann
+    data of -lap u = f with du/dn = g everywhere need int f dx + oint g ds = 0, Stokes velocity
+    data need oint v.n ds = 0 (div v = 0). The solve would otherwise absorb the imbalance (into
+    a constant source by the mean-value constraint; into a velocity that is not divergence-free)
+    and return the solution of another problem. The integrals by Gauss quadrature of order 8
+    (its error ~1e-12 relative for smooth data) on the coarsest mesh and on the mesh twice as
+    fine. A curved wall's mesh has an imbalance of its own, its geometric error (9e-6 relative
+    on the coarsest ball for balanced data), which falls as the mesh is refined; one that is
+    above BALANCE_TOL times the integral of the absolute values on the finer mesh and has not
+    fallen by half is in the data."""
+    stokes = problem.kind == "stokes"
+    specs = ({"dirichlet": problem.velocity if problem.velocity is not None
+              else problem.exact_velocity} if stokes else _scalar_specs(problem))
+    if problem.kind == "heat" or not stokes and (specs["dirichlet"] is not None
+                                                 or specs["robin"] is not None):
+        return
+    data = _Data.build(problem, mesh.dim())
+
+    def steady(fn: Callable) -> Callable:
+        return lambda w: fn(w.x, 0.0)
+
+    def flux(fns: list[Callable]) -> Callable:
+        return lambda w: sum(fn(w.x, 0.0) * w.n[k] for k, fn in enumerate(fns))
+
+    def magnitude(form: Callable) -> Callable:
+        return lambda w: np.abs(form(w))
+
+    def integrals(m) -> tuple[float, float]:
+        """(the signed integral, the integral of its absolute value) on the mesh ``m``."""
+        elem, dim = _element(m, 2), m.dim()
+        parts = [] if stokes else [(Basis(m, elem, intorder=8), steady(data.f[0]))]
+        for kind, facets, spec in _conditions(m, specs):
+            fb = FacetBasis(m, elem, facets=facets, intorder=8)
+            parts.append((fb, flux([_data_fn(c, dim, "velocity") for c in spec]) if stokes
+                          else steady(_data_fn(spec, dim, kind))))
+        return (sum(Functional(form).assemble(b) for b, form in parts),
+                sum(Functional(magnitude(form)).assemble(b) for b, form in parts))
+
+    coarse, _ = integrals(mesh)
+    total, size = integrals(build_mesh(problem.domain, halvings=1))
+    if abs(total) > BALANCE_TOL * size and abs(total) > 0.5 * abs(coarse):
+        law = ("Stokes velocity data must carry no net flux, oint v.n ds = 0 (div v = 0)"
+               if stokes else "pure Neumann data must balance, int f dx + oint g ds = 0 (the "
+               "divergence theorem for -lap u = f, du/dn = g)")
+        raise FEMError(f"{law}; here it is {total:.4g} (of {size:.4g} in absolute value), and "
+                       "it does not fall as the mesh is refined: no solution exists")
 
 
 def _scalar_specs(problem: ReferenceProblem) -> dict:
