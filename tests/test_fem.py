@@ -579,6 +579,9 @@ def _holed():
     # the mean-value constraint absorbed the imbalance: the solution of -lap u = f - 1, silently
     ({"f": "1", "neumann": "0"}, "pure Neumann data must balance.*here it is 1 "),
     ({"f": "0", "neumann": {"left": "1", "*": "0"}}, "pure Neumann data must balance"),
+    # alpha = 0 everywhere: a pure Neumann problem without its constraint (1e14 from the solve)
+    ({"f": "0", "robin": ["0", "1"]}, "that is a pure Neumann problem"),
+    ({"f": "0", "robin": ["x - 0.5", "1"]}, "negative on its wall .down to -0.5."),
 ])
 def test_a_problem_the_solve_would_refuse_is_refused_before_it(data, match, monkeypatch):
     """These were found by the solve in a worker, after the scene had been accepted; the

@@ -871,7 +871,35 @@ def check_problem(problem: ReferenceProblem) -> None:
             _element(mesh, problem.degree - 1)
     velocity = problem.velocity if problem.velocity is not None else problem.exact_velocity
     _conditions(mesh, {"dirichlet": velocity} if stokes else _scalar_specs(problem))
+    if not stokes:
+        _check_robin(problem, mesh)
     _check_balance(problem, mesh)
+
+
+def _check_robin(problem: ReferenceProblem, mesh) -> None:
+    """Refuse (FEMError) a Robin coefficient alpha (du/dn + alpha u = g) that is negative
+    somewhere on its walls, sampled at their quadrature points: the form is then not coercive
+    and the solve may be singular (a Steklov eigenvalue) or grow in time; and one that is 0 on
+    every Robin wall of a problem without Dirichlet data: that is a pure Neumann problem, whose
+    mean value nothing fixes (the solve returned 1e14 for du/dn = 1)."""
+    specs = _scalar_specs(problem)
+    if specs["robin"] is None:
+        return
+    elem, dim, largest = _element(mesh, 1 if mesh.dim() == 1 else 2), mesh.dim(), 0.0
+    for kind, facets, spec in _conditions(mesh, specs):
+        if kind != "robin":
+            continue
+        if not isinstance(spec, list | tuple) or len(spec) != 2:
+            raise FEMError(f"robin data must be a pair [alpha, g], got {spec!r}")
+        x = FacetBasis(mesh, elem, facets=facets, intorder=4).global_coordinates().value
+        alpha = np.broadcast_to(_data_fn(spec[0], dim, "robin alpha")(x, 0.0), x.shape[1:])
+        if alpha.min() < 0:
+            raise FEMError(f"robin alpha = {spec[0]!r} is negative on its wall (down to "
+                           f"{alpha.min():.3g}): du/dn + alpha u = g needs alpha >= 0")
+        largest = max(largest, float(alpha.max()))
+    if largest == 0 and specs["dirichlet"] is None:
+        raise FEMError("robin alpha is 0 on every Robin wall and no wall has Dirichlet data: "
+                       "that is a pure Neumann problem (give its data as neumann)")
 
 
 BALANCE_TOL = 1e-6   # relative imbalance of the data, far above its quadrature's error
