@@ -891,7 +891,7 @@ def _check_robin(problem: ReferenceProblem, mesh) -> None:
             continue
         if not isinstance(spec, list | tuple) or len(spec) != 2:
             raise FEMError(f"robin data must be a pair [alpha, g], got {spec!r}")
-        x = FacetBasis(mesh, elem, facets=facets, intorder=4).global_coordinates().value
+        x = np.asarray(FacetBasis(mesh, elem, facets=facets, intorder=4).global_coordinates())
         alpha = np.broadcast_to(_data_fn(spec[0], dim, "robin alpha")(x, 0.0), x.shape[1:])
         if alpha.min() < 0:
             raise FEMError(f"robin alpha = {spec[0]!r} is negative on its wall (down to "
