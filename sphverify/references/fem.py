@@ -885,7 +885,7 @@ def _check_robin(problem: ReferenceProblem, mesh) -> None:
     specs = _scalar_specs(problem)
     if specs["robin"] is None:
         return
-    elem, dim, largest = _element(mesh, 1 if mesh.dim() == 1 else 2), mesh.dim(), 0.0
+    elem, dim, largest = _element(mesh, 2), mesh.dim(), 0.0
     for kind, facets, spec in _conditions(mesh, specs):
         if kind != "robin":
             continue
