@@ -32,7 +32,17 @@ def test_every_package_of_the_source_tree_is_in_the_wheel():
 
 
 def test_every_library_file_matches_the_package_data():
-    patterns = PYPROJECT["package-data"]["sphverify.library"]
+    """Each folder of reference/ is a data-only package of its own (setuptools would otherwise
+    warn that it ignores a folder it sees as a package); its patterns name its files."""
+    patterns = [f"{package.removeprefix('sphverify.library').lstrip('.').replace('.', '/')}/"
+                f"{pattern}".lstrip("/")
+                for package, pats in PYPROJECT["package-data"].items()
+                if package.startswith("sphverify.library") for pattern in pats]
+    assert {"*.toml", "scenes/*.toml", "scenes/hard/*.msh"} <= set(patterns)
+    folders = {p.parent.relative_to(ROOT / "reference").as_posix()
+               for p in (ROOT / "reference").rglob("*.toml")} - {"."}
+    assert {f"sphverify.library.{f.replace('/', '.')}" for f in folders} <= set(
+        PYPROJECT["packages"])
     files = [p.relative_to(ROOT / "reference").as_posix()
              for p in (ROOT / "reference").rglob("*")
              if p.is_file() and "cache" not in p.relative_to(ROOT / "reference").parts]
