@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 __all__ = ["Face", "Line", "Sphere", "Mirrors", "Box", "Ball", "Annulus", "Polygon", "LSHAPE",
@@ -330,9 +331,7 @@ class Polygon:
         a, b = self._edges()
         e = b - a
         outward = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
-        n = len(x)
-        foot, j = nearest_on_segments(x, np.broadcast_to(a, (n, *a.shape)),
-                                      np.broadcast_to(b, (n, *b.shape)))
+        foot, j = nearest_on_segments(x, a, b)
         return foot, outward[j]
 
     def _outward(self) -> np.ndarray:
@@ -362,10 +361,7 @@ class Polygon:
         reflection); -1 inside. Outside a re-entrant corner the nearest segment splits the
         region along the bisector between the two edges."""
         a, b = self._edges()
-        n = len(y)
-        foot, j = nearest_on_segments(y, np.broadcast_to(a, (n, *a.shape)),
-                                      np.broadcast_to(b, (n, *b.shape)))
-        out = j.copy()
+        foot, out = nearest_on_segments(y, a, b)
         scale = float(np.max(np.abs(a))) + 1.0
         for c, k in enumerate(self._convex()):
             at = np.linalg.norm(foot - a[k], axis=1) <= 1e-12 * scale
@@ -373,15 +369,48 @@ class Polygon:
         return np.where(self.contains(y), -1, out)
 
 
-def nearest_on_segments(x: np.ndarray, a: np.ndarray, b: np.ndarray):
-    """For points x (n, 2) and k candidate segments each, a and b (n, k, 2): the closest point of
-    the nearest candidate (n, 2) and its index (n,)."""
-    e = b - a
-    t = np.clip(np.einsum("nkd,nkd->nk", x[:, None] - a, e) / np.einsum("nkd,nkd->nk", e, e),
-                0.0, 1.0)
-    p = a + t[..., None] * e
-    j = np.argmin(np.linalg.norm(x[:, None] - p, axis=2), axis=1)
-    return p[np.arange(len(x)), j], j
+def nearest_on_segments(x: np.ndarray, a: np.ndarray, b: np.ndarray,
+                        candidates: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """For points x (n, 2) and segments from a to b (m, 2): the closest point of the nearest
+    segment (n, 2) and that segment's index (n,), among all m segments or, with
+    ``candidates`` (n, k), among each point's k. The closest point of a segment is
+    a + t (b - a), t = clip((x - a).(b - a) / |b - a|^2, 0, 1); the first nearest wins a tie.
+    One compiled pass over the points (``_nearest``)."""
+    x, a, b = (np.ascontiguousarray(v, dtype=float) for v in (x, a, b))
+    shared = candidates is None
+    idx = (np.arange(len(a))[None, :] if shared else np.asarray(candidates)).astype(np.int64)
+    foot, which = np.empty((len(x), 2)), np.empty(len(x), np.int64)
+    _nearest(x, a, b, np.ascontiguousarray(idx), shared, foot, which)
+    return foot, which
+
+
+@numba.njit(cache=True)
+def _nearest(x, a, b, idx, shared, foot, which):          # pragma: no cover - compiled
+    for i in range(x.shape[0]):
+        row = 0 if shared else i
+        best, best_d, best_nan = -1, np.inf, False
+        for k in range(idx.shape[1]):
+            s = idx[row, k]
+            e0, e1 = b[s, 0] - a[s, 0], b[s, 1] - a[s, 1]
+            t = ((x[i, 0] - a[s, 0]) * e0 + (x[i, 1] - a[s, 1]) * e1) / (e0 * e0 + e1 * e1)
+            if t < 0.0:
+                t = 0.0
+            elif t > 1.0:
+                t = 1.0
+            p0, p1 = a[s, 0] + t * e0, a[s, 1] + t * e1
+            d = np.sqrt((x[i, 0] - p0) ** 2 + (x[i, 1] - p1) ** 2)
+            if best_nan:
+                continue
+            if d != d or d < best_d or best < 0:      # NaN wins as in numpy's argmin
+                best, best_d, best_nan = k, d, d != d
+                foot[i, 0], foot[i, 1] = p0, p1
+        which[i] = idx[row, best]
+
+
+def warm_up() -> None:
+    """Load (or compile) the compiled nearest-segment pass once, so that no case's set-up time
+    carries it."""
+    nearest_on_segments(np.zeros((1, 2)), np.zeros((1, 2)), np.ones((1, 2)))
 
 
 @dataclass(frozen=True)
@@ -436,8 +465,8 @@ class MeshDomain:
             raise NotImplementedError("closest points on 3-D mesh boundaries are not built yet")
         k = min(8, len(self._a))
         idx = self._tree.query(x, k=k)[1].reshape(len(x), k)
-        foot, j = nearest_on_segments(x, self._a[idx], self._b[idx])
-        return foot, self._normal[idx[np.arange(len(x)), j]]
+        foot, j = nearest_on_segments(x, self._a, self._b, idx)
+        return foot, self._normal[j]
 
 
 def make_domain(domain: dict):

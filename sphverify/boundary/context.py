@@ -60,14 +60,15 @@ def outside_frame(domain, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
         excess = np.abs(y - foot)
         axis = np.argmax(excess, axis=1)
         side = np.sign((y - foot)[np.arange(len(y)), axis])
-        names = np.array(["xyz"[a] + ("-" if s < 0 else "+") for a, s in zip(axis, side)],
-                         dtype=object)
+        faces = np.array([f"{c}{s}" for c in "xyz" for s in "-+"], dtype=object)
+        names = faces[2 * axis + (side >= 0)]
     else:
         foot = domain.closest_point(y)[0]
-        mirrors = domain.mirrors().walls
-        own = domain.owner(y)
-        names = np.array([mirrors[k].name if 0 <= k < len(mirrors) else "corner" for k in own],
-                         dtype=object)
+        walls = domain.mirrors().walls
+        own = np.asarray(domain.owner(y))
+        known = (own >= 0) & (own < len(walls))
+        names = np.array([w.name for w in walls] + ["corner"], dtype=object)[
+            np.where(known, own, len(walls))]
     gap = y - foot
     depth = np.linalg.norm(gap, axis=1)
     return foot, gap / np.maximum(depth, 1e-300)[:, None], depth, names

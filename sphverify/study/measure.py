@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__, boundary, neighbors, operators, plugins
+from .. import __version__, boundary, geometry, neighbors, operators, plugins
 from ..boundary import smoothness
 from ..boundary.values import as_maps, settle
 from ..defect import taylor_defect
@@ -283,6 +283,7 @@ def warm_up(reverse: bool = False) -> None:
     ``reverse``: in the opposite order (``jit.ordered``: a second worker warming up at once)."""
     for module in ([operators, neighbors] if reverse else [neighbors, operators]):
         module.warm_up(reverse)
+    geometry.warm_up()
 
 
 def _one_thread(reverse: bool = False) -> None:
