@@ -40,7 +40,15 @@ of 1.5e8 pairs that assumed ~67 bytes a pair; at 80-180 bytes a pair it needed 9
 At the continuous level the sources are the quadrature's nodes, 5^d and 3^d per cell. At either
 level a treatment whose dummy values are interpolated from the fluid (Adami's Shepard sums,
 Marrone's MLS) adds that interpolation's pairs at every node of the layer (``_layer_pairs``),
-about (support / cell)^d times the fluid block's in 2-D at the continuous level; and the
+about (support / cell)^d times the fluid block's in 2-D at the continuous level, at
+CSR_BYTES a pair: the interpolation is built a chunk of dummies at a time
+(``boundary.dummy.CHUNK_PAIRS`` pairs, one block's TRANSIENT bytes each), and what a treatment
+keeps for the task is its value maps, CSR matrices of 12 bytes an entry, with one copy of one
+map at a time while it is made (the chunks joined, the rule's row scaling; |P| for the round-off
+level is a compiled pass, no copy), so the maps kept plus the largest map once bound the peak
+(measured: 5.2 GB for the task of the L-shape's re-entrant corner at h = 0.0125, cells h/4,
+with 2.0e8 pairs of Adami's and Marrone's maps; once ~125 bytes a pair, when an
+interpolation's whole block was built at once); and the
 boundary-integral family adds its wall quadrature's pairs (``_wall_pairs``), ~1e3 nodes for
 every target near a wall in 3-D. Without those two, catalogue-box3d's coarsest task was
 estimated at 125 MB against a measured peak of 1100 MB (of which Marrone's MLS moments, then
@@ -56,7 +64,8 @@ import os
 import re
 from dataclasses import dataclass, replace
 
-from . import boundary, operators
+from . import boundary, operators, window
+from .boundary import dummy
 from .domains import BOX_KINDS
 from .fields import AnalyticField
 from .geometry import Box, make_domain
@@ -72,6 +81,7 @@ BASE = {1: 16.0, 2: 58.0, 3: 70.0}           # pair indices, x_ij, V W, V W'/r a
                                              # closing's copies of w, f and a form's scratch
                                              # are counted apart)
 MARGIN = 1.25                                # building and measuring a form's temporaries
+CSR_BYTES = 12.0                             # a value map's entry: float64 and int32 index
 DEFAULT_MAX_MEMORY = 8 * 2**30                # all the workers of a run together
 _BALL = {1: 2.0, 2: math.pi, 3: 4.0 * math.pi / 3.0}
 _UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
@@ -134,8 +144,9 @@ def bytes_per_pair(dim: int, arrays: int, scratch: int | None = None) -> float:
 def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[bool],
            band: bool) -> tuple[float, float]:
     """(targets, pairs): the particles at spacing ~eps (``band``: those of a layer of the
-    support's depth, ``particles.layer_volume``), and their pairs with sources of
-    ``density`` per unit volume inside the domain widened on the axes with ``images``."""
+    support's depth, ``particles.layer_volume``; with a window, at most those its box holds),
+    and their pairs with sources of ``density`` per unit volume inside the domain widened on
+    the axes with ``images``."""
     from .particles import layer_volume
 
     dim, lo, hi = scene.dim, geo.lo, geo.hi
@@ -146,22 +157,39 @@ def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[b
         n = math.prod(lengths) / eps**dim
     if band:
         n = min(n, layer_volume(geo, radius) / eps**dim)
+    if scene.window is not None:     # a particle per eps^d, the window one eps wider
+        n = min(n, _in_window(scene, geo, eps, radius if band else None) / eps**dim)
     reach = math.prod(length + (2 * min(radius, length) if img else 0.0)
                       for length, img in zip(lengths, images))
     return n, n * min(_BALL[dim] * radius**dim, reach) * density
 
 
-def _layer_pairs(geo, radius: float, density: float, dim: int) -> float:
+def _layer_pairs(geo, radius: float, density: float, dim: int, box=None) -> float:
     """The pairs of the interpolation a dummy layer of ``density`` nodes per unit volume makes
     at its nodes (Adami's Shepard sums, Marrone's MLS: boundary/dummy.py), each over a whole
-    support ball of sources of that density (its mirror point's ball is cut by the wall: at
-    most twice the truth). At the continuous level the layer is the quadrature continued, and
+    support ball of sources of that density: an upper bound, since the wall cuts the ball. Over
+    the layer's depth, on average 2/(3 pi) = 0.21 of a dummy's own disc lies inside the wall
+    (Adami's Shepard sum) and 0.79 of its mirror point's (Marrone's MLS); measured on
+    catalogue-2d-vector-continuous at h = 0.1, Adami's 5-point interpolation had 2.5e7 pairs
+    against 8.0e7 estimated. At the continuous level the layer is the quadrature continued, and
     these pairs are ~(support / cell)^d times the fluid block's (measured on the annulus of
     docs/theory.md §4.19 at h = 0.2, cells h/2: 1.25e7 against 1.6e5, ~140 bytes a pair at the
-    task's peak)."""
+    task's peak). With a window ``box``, the dummies within a support of it alone."""
     from .particles import layer_volume
 
-    return layer_volume(geo, radius) * density * _BALL[dim] * radius**dim * density
+    volume = layer_volume(geo, radius)
+    if box is not None:       # the dummies within a support of the window
+        volume = min(volume, window.near_walls(geo, radius, window.widened(box, radius), True))
+    return volume * density * _BALL[dim] * radius**dim * density
+
+
+def _in_window(scene, geo, eps: float, band: float | None) -> float:
+    """The volume in which the window holds particles (the window widened by eps/2: a lattice
+    site on its edge), within the domain's bounding box, and with ``band`` (the support)
+    within that depth of a wall (``window.near_walls``)."""
+    box = window.widened(scene.window, 0.5 * eps)
+    held = window.overlap(box, list(zip(geo.lo, geo.hi)))
+    return held if band is None else min(held, window.near_walls(geo, band, box, False))
 
 
 def _wall_pairs(geo, n: float, lv, kernel, radius: float, dim: int) -> float:
@@ -222,20 +250,37 @@ def estimate(scene, task: dict) -> Estimate:
     band = scene.targets == "band" or task.get("band_only", False)
     if level == "discrete":
         n, pairs = _pairs(scene, geo, lv.eps, radius, lv.eps**-dim, images, band)
-        pairs += interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim)
+        layer = interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim, scene.window)
         key = f"discretization (level {i})"
     else:                     # 5-point and 3-point Gauss nodes, cells ~h/quadrature
         cell = _cell(scene, lv, geo, task.get("quadrature"))
-        n, pairs = 0.0, 0.0
+        n, pairs, layer = 0.0, 0.0, 0.0
         for g in (5, 3):
             density = (g / cell) ** dim
             n, p = _pairs(scene, geo, lv.eps, radius, density, images, band)
-            pairs += p + interpolated * _layer_pairs(geo, radius, density, dim)
+            pairs += p
+            layer += interpolated * _layer_pairs(geo, radius, density, dim, scene.window)
         key = f"study.quadrature (continuous level {i})"
     if walled:
         pairs += _wall_pairs(geo, n, lv, KERNELS[kernel], radius, dim)
+    chunk = TRANSIENT[dim] * min(layer, dummy.CHUNK_PAIRS)     # one chunk's block at a time
     name = f"kernel {kernel}, h = {lv.h:g}, eps = {lv.eps:g}, {level}"
-    return Estimate(key, name, n, pairs, pairs * per_pair)
+    kept, largest = _maps(scene, ops)
+    largest *= layer / max(interpolated, 1)          # one treatment's interpolation
+    return Estimate(key, name, n, pairs + layer, pairs * per_pair + MARGIN * (
+        CSR_BYTES * (layer * kept + largest) + chunk))
+
+
+def _maps(scene, ops) -> tuple[int, int]:
+    """(kept, largest): the entries a dummy treatment's value maps keep per pair of its
+    interpolation -- one map per field the operators act on (a scalar's, a vector's: the same
+    matrix for every component), a vector's dim^2 times as large where a free-slip wall mixes
+    its components (component-major) -- and those of its largest map."""
+    acts = {operators.OPERATORS[k].acts_on for k in ops}
+    cond = boundary.Conditions.of(scene.field)
+    vector = scene.dim**2 if "free-slip" in {cond.vector, *cond.vector_walls.values()} else 1
+    sizes = ([1] if "scalar" in acts else []) + ([vector] if "vector" in acts else [])
+    return sum(sizes), max(sizes, default=0)
 
 
 def estimates(scene) -> list[Estimate]:

@@ -151,16 +151,21 @@ def fill(domain, eps: float, lattice: str = "cartesian", jitter: float = 0.0,
     return ParticleSet(x, np.full(len(x), eps ** len(lo)), (eps,) * len(lo))
 
 
-def quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
+def quadrature(domain, spacing: float, order: int = 3, near=None) -> ParticleSet:
     """Gauss-Legendre nodes and weights of ``order`` points per axis in each cell of a grid of
     ~``spacing`` aligned with the walls: the sources of the continuous formulation (the integral
     of the seed's "continuous SPH", evaluated by quadrature). A box gets cells aligned with its
     axes, a polygon with axis-parallel edges (the L-shape) the cells of its bounding box that it
     holds, a disc or an annulus polar cells (:func:`polar_quadrature`); either way the cells end
     exactly at the walls, so an integrand cut at a wall is integrated without a kink inside a
-    cell."""
+    cell.
+
+    ``near(c, k, slack) -> mask``, for a box or a polygon: the coordinates ``c`` along axis
+    ``k`` that are within ``slack`` of a node to keep (a scene's window: the nodes its targets
+    reach, ``window.on_axis``); only the nodes of cells it may keep are built, the same numbers
+    as without it (a box's nodes exactly those it keeps, axis by axis)."""
     if isinstance(domain, Polygon):
-        return _rectilinear_quadrature(domain, spacing, order)
+        return _rectilinear_quadrature(domain, spacing, order, near)
     if not isinstance(domain, Box):
         return polar_quadrature(domain, spacing, order)
     counts, dx = _cells(domain, spacing)
@@ -170,12 +175,15 @@ def quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
         left = domain.lo[k] + np.arange(counts[k]) * dx[k]
         axes.append((left[:, None] + 0.5 * dx[k] * (g + 1.0)).ravel())
         weights.append(np.tile(0.5 * dx[k] * gw, counts[k]))
+        if near is not None:
+            kept = near(axes[-1], k, 0.0)
+            axes[-1], weights[-1] = axes[-1][kept], weights[-1][kept]
     x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
     w = np.prod(np.stack([a.ravel() for a in np.meshgrid(*weights, indexing="ij")]), axis=0)
     return ParticleSet(x, w, tuple(dx))
 
 
-def _rectilinear_quadrature(domain, spacing: float, order: int) -> ParticleSet:
+def _rectilinear_quadrature(domain, spacing: float, order: int, near=None) -> ParticleSet:
     """Gauss nodes in the cells of ~``spacing`` over the bounding box of a polygon whose edges
     are parallel to the axes, keeping the cells whose centre it holds: every vertex must fall on
     a cell corner, so that the cells tile the polygon exactly."""
@@ -190,6 +198,8 @@ def _rectilinear_quadrature(domain, spacing: float, order: int) -> ParticleSet:
         raise ValueError(f"cells of {dx[0]:.4g} x {dx[1]:.4g} do not end at the polygon's "
                          "vertices")
     centres = [lo[k] + (np.arange(counts[k]) + 0.5) * dx[k] for k in range(2)]
+    if near is not None:        # the cells that hold a node ``near`` keeps: a superset
+        centres = [ck[near(ck, k, 0.5 * dx[k])] for k, ck in enumerate(centres)]
     c = np.stack([a.ravel() for a in np.meshgrid(*centres, indexing="ij")], axis=1)
     c = c[domain.interior(c)]
     g, gw = np.polynomial.legendre.leggauss(order)
@@ -273,10 +283,11 @@ def layer(domain, eps: float, depth: float, gauss: int | None = None,
     uses) whose centre is outside the domain and closer than ``depth`` to it. Along a periodic
     axis the layer continues past the periodic faces (the layer's own periodic images). With
     ``gauss``, the Gauss nodes of those cells (``eps`` then the quadrature cell): the layer of
-    the continuous formulation. On the ``polar`` lattice, its rings continued across the walls.
-    A disc's or an annulus's layer of the continuous formulation is its polar quadrature
-    continued (:func:`polar_layer`), whatever the lattice of the particles."""
-    if gauss is not None and not isinstance(domain, Box):
+    the continuous formulation (a polygon's: the cells of its bounding box's grid that the
+    quadrature tiles it with, continued). On the ``polar`` lattice, its rings continued across
+    the walls. A disc's or an annulus's layer of the continuous formulation is its polar
+    quadrature continued (:func:`polar_layer`), whatever the lattice of the particles."""
+    if gauss is not None and not isinstance(domain, (Box, Polygon)):
         return polar_layer(domain, eps, depth, gauss)
     if lattice == "polar":
         inner, outer, dr = _ring_spacing(domain, eps)
@@ -287,6 +298,10 @@ def layer(domain, eps: float, depth: float, gauss: int | None = None,
     if isinstance(domain, Box):
         counts, dx = _cells(domain, eps)
         lo, hi = np.asarray(domain.lo, float), np.asarray(domain.hi, float)
+    elif gauss is not None:     # a polygon's quadrature cells (_rectilinear_quadrature) continued
+        lo, hi = np.asarray(domain.lo, float), np.asarray(domain.hi, float)
+        counts = np.maximum(1, np.rint((hi - lo) / eps)).astype(int)
+        dx = (hi - lo) / counts
     else:
         lo, hi = np.asarray(domain.lo, float), np.asarray(domain.hi, float)
         counts = np.ceil((hi - lo) / eps).astype(int)

@@ -28,7 +28,8 @@ import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
-__all__ = ["GROUP", "PluginError", "load", "load_entry_points", "note", "given", "hashes"]
+__all__ = ["GROUP", "PluginError", "load", "load_entry_points", "note", "given", "hashes",
+           "builtin"]
 
 GROUP = "sphverify.plugins"
 
@@ -99,6 +100,12 @@ def note(module: str | None, registry: str | None = None, key: str | None = None
     loaded = sys.modules.get(module)
     if module not in _hashes and loaded is not None:
         _hashes[module] = _source_hash(loaded)
+
+
+def builtin(registry: str, key: str) -> bool:
+    """Whether ``key`` of ``registry`` ("treatment", "operator", "kernel", "domain kind") is an
+    entry of the package's own."""
+    return (registry, key) in _builtin
 
 
 def load_entry_points() -> None:

@@ -21,6 +21,8 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
                       two_scale?, stability? (["laplacian/morris", "divgrad/difference"]),
                       stability_h? (the levels of the spectra and heat runs, by h; all),
                       targets? ("all", or "band": evaluated at the band particles alone),
+                      window? ([[lo, hi], ...] per axis: evaluated at the particles inside
+                      that box alone, sphverify.window),
                       heat? (a fem.ReferenceProblem heat table: exact in x and t, time, ...)
 """
 
@@ -80,6 +82,7 @@ class Scene:
     quadrature: int = 16
     two_scale: bool = False   # measure the two-scale map of the band (sphverify.twoscale)
     targets: str = "all"      # "band": the operators are evaluated at the band particles alone
+    window: tuple[tuple[float, float], ...] | None = None   # ... and inside this box alone
     stability: tuple[str, ...] = ()   # operator spectra: sphverify.stability
     stability_h: tuple[float, ...] = ()   # the levels (by h) of the spectra and heat runs; all
     heat: dict | None = None          # a heat problem to step (fem.ReferenceProblem.to_dict())
@@ -283,6 +286,64 @@ def _check_resolved(domain: dict, levels: list[Level], lattice: str, lo, hi) -> 
                  f"the same particles as level {seen[same]} (eps = {lv.eps:g} rounds to the "
                  f"same lattice on this domain): drop one")
         seen[same] = i
+
+
+def _check_nodes(domain: dict, geo, volume: float, levels: list[Level], kernels: list,
+                 quad: int, targets: str, box, treatments: list) -> None:
+    """The continuous level's quadrature nodes (5 Gauss points per cell and axis, cells h/quad)
+    at every level, at most MAX_PARTICLES * 4: over the domain, the strip the band's supports
+    reach with ``targets = "band"``, or a box's or a polygon's cells within the window's reach
+    (``particles.quadrature`` builds no others)."""
+    from . import window
+
+    dim = len(geo.lo)
+    cut = box is not None and domain["kind"] in (*BOX_KINDS, "lshape") and window.prune(
+        treatments)
+    for lv in levels:
+        support = max(KERNELS[k].support(lv.h) for k in kernels)
+        nodes = volume if targets == "all" else _strip_volume(geo, 2.0 * support, volume)
+        if cut:
+            nodes = min(nodes, window.overlap(window.widened(box, window.REACH * support),
+                                              list(zip(geo.lo, geo.hi))))
+        n_nodes = nodes * (5 * quad / lv.h) ** dim
+        if n_nodes > MAX_PARTICLES * 4:
+            fail("study.quadrature", f"the continuous level at h = {lv.h:g} needs "
+                                      f"~{n_nodes:.2g} quadrature nodes (limit "
+                                      f"{MAX_PARTICLES * 4:.0e}): lower quadrature or "
+                                      "coarsen h")
+
+
+def _window(study: dict, domain: dict, dim: int, levels: list[Level], lattice: str,
+            jitter: float, seed: int, kernels: list):
+    """``[study] window``: one [lo, hi] per axis (lo < hi, finite), a box that holds a target
+    at every level -- a band particle of the smallest support, when the domain has walls (a
+    window inside the interior measures no wall; ``targets = "band"`` keeps the band alone)."""
+    if "window" not in study:
+        return None
+    from .particles import fill
+    from .window import inside
+
+    raw = get(study, "window", list, "study")
+    if len(raw) != dim or not all(isinstance(p, list) and len(p) == 2 for p in raw):
+        fail("study.window", f"expected one [lo, hi] per axis ({dim}), got "
+                             f"{one_line(repr(raw), 60)}")
+    box = tuple(tuple(floats(p, f"study.window[{k}]")) for k, p in enumerate(raw))
+    for k, (lo, hi) in enumerate(box):
+        if not lo < hi:
+            fail(f"study.window[{k}]", f"expected lo < hi, got [{lo:g}, {hi:g}]")
+    geo = make_domain(domain)
+    walls = not all(getattr(geo, "periodic", (False,)))
+    support = min(KERNELS[k].support(1.0) for k in kernels)
+    for i, lv in enumerate(levels):
+        x = fill(geo, lv.eps, lattice, jitter, seed).x
+        held = inside(x, box, geo)
+        if walls:
+            held &= geo.wall_distance(x) < support * lv.h
+        if not held.any():
+            what = "band particle" if walls else "particle"
+            fail("study.window", f"holds no {what} at level {i} (h = {lv.h:g}, eps = "
+                                 f"{lv.eps:g}): widen it or move it to a wall")
+    return box
 
 
 def _stability(names: list) -> tuple[str, ...]:
@@ -529,7 +590,7 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     _check_resolved(domain, levels, lattice, lo, hi)
     study = data["study"]
     check_keys(study, {"operators", "treatments", "levels", "quadrature", "two_scale",
-                       "stability", "stability_h", "heat", "targets"}, "study")
+                       "stability", "stability_h", "heat", "targets", "window"}, "study")
     formulations = get(study, "levels", list, "study", ["discrete"])
     for i, lv in enumerate(formulations):
         if lv not in ("discrete", "continuous"):
@@ -546,16 +607,6 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     targets = get(study, "targets", str, "study", "all")
     if targets not in ("all", "band"):
         fail("study.targets", f"unknown targets {one_line(repr(targets), 40)} (valid: all, band)")
-    if "continuous" in formulations:   # 5 Gauss points per cell and axis, h/quad cells
-        for lv in levels:
-            reach = 2.0 * max(KERNELS[k].support(lv.h) for k in kernels)
-            nodes = volume if targets == "all" else _strip_volume(geo, reach, volume)
-            n_nodes = nodes * (5 * quad / lv.h) ** dim
-            if n_nodes > MAX_PARTICLES * 4:
-                fail("study.quadrature", f"the continuous level at h = {lv.h:g} needs "
-                                          f"~{n_nodes:.2g} quadrature nodes (limit "
-                                          f"{MAX_PARTICLES * 4:.0e}): lower quadrature or "
-                                          "coarsen h")
     has_u = "u" in fld or fld["kind"] in FIELD_KINDS[1:]
     has_v = "v" in fld or fld["kind"] == "stokes"
     ops = _operators(get(study, "operators", list, "study"), has_u, has_v)
@@ -592,13 +643,19 @@ def scene_from_dict(data: dict, origin: str = "<scene>") -> Scene:
     if targets == "band" and (stability or heat):
         fail("study.targets", "the spectra and the heat runs need the operators at every "
                                "particle: targets = \"band\" leaves the interior out")
+    window = _window(study, domain, dim, levels, lattice, jitter, seed, kernels)
+    if "continuous" in formulations:
+        _check_nodes(domain, geo, volume, levels, kernels, quad, targets, window, treatments)
+    if window is not None and (stability or heat):
+        fail("study.window", "the spectra and the heat runs need the operators at every "
+                              "particle: a window leaves the rest out")
     return Scene(name=name, dim=dim, domain=domain, field=fld, kernels=tuple(kernels),
                  levels=tuple(levels), path=path, operators=tuple(ops),
                  treatments=tuple(treatments), formulations=tuple(formulations),
                  quadrature=quad, lattice=lattice, jitter=jitter, seed=seed,
                  two_scale=two_scale, stability=stability, stability_h=stability_h,
                  heat=heat, mps_re=mps_re,
-                 targets=targets,
+                 targets=targets, window=window,
                  description=get(data, "description", str, "", ""),
                  source=_portable(data, domain))
 

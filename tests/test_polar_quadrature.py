@@ -289,6 +289,6 @@ def test_budget_counts_the_dummy_layers_interpolation_at_the_continuous_level():
     for gauss in (5, 3):
         s = study.prepare(scene(["marrone2011"]), "wendland-c6", 0.2, 0.2, gauss=gauss)
         lay = s.layer()[0]
-        counted += dummy._query(s, lay.foot - lay.depth[:, None] * lay.normal)[0].pairs.n_pairs
+        counted += dummy.mls_weights(s, lay.foot - lay.depth[:, None] * lay.normal).nnz
     estimated = with_layer.pairs - without.pairs
     assert counted <= estimated <= 2.5 * counted

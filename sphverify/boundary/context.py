@@ -24,6 +24,7 @@ import numpy as np
 
 from .. import operators, particles
 from ..geometry import Box
+from ..window import inside
 from .images import Images, images
 from .walls import WallNodes, exact_gamma, wall_nodes
 
@@ -97,6 +98,7 @@ class Context:
     mirror_ghosts: bool = False
     lattice: str = "cartesian"
     params: dict = field(default_factory=dict)      # what operator forms need (operators.assemble)
+    window: tuple | None = None     # the targets' box: dummies beyond a support of it are left out
     parts: dict = field(default_factory=dict, repr=False)
 
     def part(self, name: str, build: Callable):
@@ -141,6 +143,9 @@ class Context:
             spacing = self.cell if self.gauss is not None else self.eps
             ps = particles.layer(self.domain, spacing, self.radius, self.gauss,
                                  "polar" if self.lattice == "polar" else "cartesian")
+            if self.window is not None:     # no target within a support: nothing to give
+                near = inside(ps.x, self.window, self.domain, self.radius)
+                ps = particles.ParticleSet(ps.x[near], ps.volume[near], ps.spacing)
             foot, normal, depth, names = outside_frame(self.domain, ps.x)
             lay = Layer(ps.x, ps.volume, foot, normal, depth, names)
             return lay, self.block(lay.y, lay.volume)

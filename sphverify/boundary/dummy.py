@@ -77,32 +77,66 @@ def _wrap(domain, z: np.ndarray) -> np.ndarray:
     return out
 
 
-def _query(ctx, z: np.ndarray) -> tuple[operators.Block, np.ndarray]:
+CHUNK_PAIRS = 1 << 22    # the pairs of one chunk of points whose interpolation is built at once
+
+
+def _interpolation(ctx, z: np.ndarray, weights) -> sp.csr_matrix:
+    """(m, n) sparse: the fluid's interpolation at the points ``z``, ``weights(block)`` giving
+    its weight on each pair of the block between some of the points and the fluid (periodic
+    images included). Built a chunk of points at a time, each chunk's block freed before the
+    next: at the continuous level these are ~(support / cell)^d times the fluid block's pairs
+    (the budget's ``_layer_pairs``), and the block holds ~100 bytes a pair against the CSR
+    matrix's 12. Every row is its own: the chunks change no bit of the matrix."""
     pos, vol, index = _neighbourhood(ctx)
-    return operators.block(_wrap(ctx.domain, z), pos, vol, ctx.kernel, ctx.h), index
+    z = _wrap(ctx.domain, z)
+    pieces, start, step = [], 0, 4096
+    while start < len(z) or not pieces:
+        part = z[start:start + step]
+        b = operators.block(part, pos, vol, ctx.kernel, ctx.h)
+        piece = sp.csr_matrix((weights(b), index[b.pairs.indices], b.pairs.indptr),
+                              shape=(len(part), len(ctx.y)))
+        piece.sum_duplicates()        # a fluid particle and its periodic image: one entry
+        pieces.append(piece)
+        start += len(part)
+        step = max(1, int(CHUNK_PAIRS * len(part) / max(b.pairs.n_pairs, 1)))
+        del b
+    if len(pieces) == 1:
+        return pieces[0]
+    offsets = np.cumsum([0] + [p.nnz for p in pieces[:-1]])
+    indptr = np.concatenate([[0]] + [p.indptr[1:] + o for p, o in zip(pieces, offsets)])
+    return sp.csr_matrix((np.concatenate([p.data for p in pieces]),
+                          np.concatenate([p.indices for p in pieces]), indptr),
+                         shape=(len(z), len(ctx.y)))
+
+
+def _shepard(b: operators.Block) -> np.ndarray:
+    return b.w / b.rowsum(b.w)[b.pairs.rows]
+
+
+def _mls(b: operators.Block) -> np.ndarray:
+    """psi_f = w_f p_f^T M^-1 e_0 with p_f = (1, x_f - z) = (1, -dx): the first row of M^-1,
+    c, gives psi_f = w_f (c_0 - sum_k dx_k c_k), summed in that order per pair."""
+    rows, d = b.pairs.rows, b.dx.shape[1]
+    m = len(b.pairs.indptr) - 1
+    M = np.empty((m, d + 1, d + 1))           # sum_f w p p^T, by the blocks' compiled moments
+    M[:, 0, 0] = b.rowsum(b.w)
+    M[:, 0, 1:] = M[:, 1:, 0] = b.moments(b.w, 1)
+    M[:, 1:, 1:] = b.moments(b.w, 2, full=True)
+    first = np.linalg.solve(M, np.broadcast_to(np.eye(d + 1)[0], (m, d + 1))[..., None])[..., 0]
+    psi = first[rows, 0]
+    for k in range(d):
+        psi -= b.dx[:, k] * first[rows, k + 1]
+    return b.w * psi
 
 
 def shepard_weights(ctx, z: np.ndarray) -> sp.csr_matrix:
     """(m, n) sparse: the Shepard average of the fluid values at the points ``z``."""
-    b, index = _query(ctx, z)
-    gamma = b.rowsum(b.w)
-    data = b.w / gamma[b.pairs.rows]
-    return sp.csr_matrix((data, (b.pairs.rows, index[b.pairs.indices])),
-                         shape=(len(z), len(ctx.y)))
+    return _interpolation(ctx, z, _shepard)
 
 
 def mls_weights(ctx, z: np.ndarray) -> sp.csr_matrix:
     """(m, n) sparse: the linear moving-least-squares interpolation of the fluid at ``z``."""
-    b, index = _query(ctx, z)
-    rows, d = b.pairs.rows, z.shape[1]
-    p = np.concatenate([np.ones((len(rows), 1)), -b.dx], axis=1)      # (1, x_f - z)
-    M = np.empty((len(z), d + 1, d + 1))      # sum_f w p p^T, by the blocks' compiled moments
-    M[:, 0, 0] = b.rowsum(b.w)
-    M[:, 0, 1:] = M[:, 1:, 0] = b.moments(b.w, 1)
-    M[:, 1:, 1:] = b.moments(b.w, 2, full=True)
-    first = np.linalg.solve(M, np.broadcast_to(np.eye(d + 1)[0], (len(z), d + 1))[..., None])
-    data = b.w * np.einsum("ik,ik->i", p, first[rows, :, 0])
-    return sp.csr_matrix((data, (rows, index[b.pairs.indices])), shape=(len(z), len(ctx.y)))
+    return _interpolation(ctx, z, _mls)
 
 
 def _rule_map(lay, S: sp.csr_matrix, rule, field, conditions) -> ValueMap:

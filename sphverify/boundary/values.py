@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..operators import Assembled, Entry
-from ..operators.pairs import dense
+from ..operators.pairs import absmatvec, dense
 
 __all__ = ["ValueMap", "PairValues", "copy", "data", "mixing", "settle", "as_maps"]
 
@@ -63,11 +63,13 @@ class ValueMap:
 
     def carry(self, e: np.ndarray) -> np.ndarray:
         """|P| e per source (m,): how far the source values move for fluid-value errors e (n,)
-        (the largest over the components when P mixes them)."""
+        (the largest over the components when P mixes them). A compiled pass over P's entries,
+        each row summed in its order as scipy's product of |P| would (no copy of P: a dummy
+        layer's P at the continuous level is the largest array of its task)."""
         if not self.mixes:
-            return np.abs(self.P) @ e
+            return absmatvec(self.P, e)
         m, c = self.a.shape
-        return (np.abs(self.P) @ np.tile(e, c)).reshape(c, m).max(axis=0)
+        return absmatvec(self.P, np.tile(e, c)).reshape(c, m).max(axis=0)
 
 
 def as_maps(maps) -> list[ValueMap]:

@@ -30,7 +30,7 @@ from ..jit import both, choices, ordered, pick
 from ..kernels import Kernel, compiled_shape, pair_weights
 from ..neighbors import Pairs
 
-__all__ = ["Wall", "Block", "Product", "dense", "block", "make_block", "warm_up"]
+__all__ = ["Wall", "Block", "Product", "dense", "block", "make_block", "warm_up", "absmatvec"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -238,6 +238,14 @@ def _csr_absmatvec_py(indptr, indices, a, b, v):
 
 
 _csr_absmatvec = both(_csr_absmatvec_py)
+
+
+def absmatvec(P, v: np.ndarray) -> np.ndarray:
+    """|P| v for a scipy CSR matrix P, by the compiled pass (threaded for a large P)."""
+    indices = P.indices.astype(neighbors.INDEX, copy=False)
+    return pick(_csr_absmatvec, P.nnz)(P.indptr.astype(np.int64), indices,
+                                       P.data.astype(float, copy=False), None,
+                                       np.ascontiguousarray(v, dtype=float))
 
 
 def _csr_matvec3_py(indptr, indices, a0, b0, a1, b1, a2, b2, v, m):

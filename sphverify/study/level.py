@@ -12,7 +12,9 @@ from __future__ import annotations
 import json
 import time
 
-from .. import boundary, operators
+import numpy as np
+
+from .. import boundary, operators, window
 from ..fields import AnalyticField
 from ..geometry import make_domain
 from ..kernels import get_kernel
@@ -24,14 +26,15 @@ Setup = boundary.Context     # what a level shares between treatments and operat
 
 def has_interior(scene: Scene, kernel_name: str) -> bool:
     """Whether some level of ``scene`` has a particle at least one support radius from every
-    wall -- an interior region (the complement of :func:`prepare`'s band). A channel thinner
-    than two supports, or a disc of radius below one, has none: its cases have no interior
-    rows."""
+    wall -- an interior region (the complement of :func:`prepare`'s band) -- among its targets
+    (inside the scene's window). A channel thinner than two supports, or a disc of radius
+    below one, has none: its cases have no interior rows."""
     domain = make_domain(scene.domain)
     kernel = get_kernel(kernel_name)
     for level in sorted(scene.levels, key=lambda lv: lv.h):     # the smallest support first
         parts = fill(domain, level.eps, scene.lattice, scene.jitter, scene.seed)
-        if (domain.wall_distance(parts.x) >= kernel.support(level.h)).any():
+        deep = domain.wall_distance(parts.x) >= kernel.support(level.h)
+        if (deep & _targets(scene, domain, parts.x, ~deep, False)).any():
             return True
     return False
 
@@ -46,26 +49,40 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     particles: the continuous formulation, evaluated at the same particles (``quadrature_cells``,
     with ``quad`` cells per h, default the scene's). ``band_only``: the operators are evaluated
     at the band particles alone (the sources are all the particles; of the Gauss nodes, those
-    within two supports of a wall, the ones the band's supports reach).
+    within two supports of a wall, the ones the band's supports reach). The scene's window
+    keeps the targets inside it, and of the sources and dummies those they reach
+    (sphverify.window).
     """
     t0 = time.perf_counter()
     domain = make_domain(scene.domain)
     kernel = get_kernel(kernel_name)
     parts = fill(domain, eps, scene.lattice, scene.jitter, scene.seed)
-    cell = None if gauss is None else quadrature_cells(parts, h, quad or scene.quadrature)
-    src = parts if gauss is None else quadrature(domain, cell, gauss)
     radius = kernel.support(h)
+    pruned = scene.window is not None and window.prune(scene.treatments)
+
+    def reach(c, k, slack=0.0):     # the sources' coordinates the window's targets reach
+        return window.on_axis(c, k, scene.window, domain, window.REACH * radius + slack)
+
+    cell = None if gauss is None else quadrature_cells(parts, h, quad or scene.quadrature)
+    src = parts if gauss is None else quadrature(domain, cell, gauss, reach if pruned else None)
     band = domain.wall_distance(parts.x) < radius
-    x, volume = (parts.x[band], parts.volume[band]) if band_only else (parts.x, parts.volume)
-    band = band[band] if band_only else band
-    if band_only and gauss is not None:     # the nodes the band's supports reach, in order
-        near = domain.wall_distance(src.x) < 2.0 * radius
+    chosen = _targets(scene, domain, parts.x, band, band_only)
+    x, volume = (parts.x, parts.volume) if chosen.all() else (parts.x[chosen],
+                                                               parts.volume[chosen])
+    band = band[chosen]
+    near = np.ones(len(src.x), bool)         # the sources the targets reach, in order
+    if band_only and gauss is not None:
+        near &= domain.wall_distance(src.x) < 2.0 * radius
+    if pruned:
+        near &= window.inside(src.x, scene.window, domain, window.REACH * radius)
+    if not near.all():
         src = ParticleSet(src.x[near], src.volume[near], src.spacing)
     needs = {k for t in scene.treatments for k in boundary.get_treatment(t).sources}
     fluid = operators.block(x, src.x, src.volume, kernel, h)
     s = Setup(domain, kernel, h, parts.eps, x, volume, src.x, src.volume, radius, fluid, band,
               gauss=gauss, cell=cell, mirror_ghosts="mirror" in needs, lattice=scene.lattice,
-              params={"spacing": parts.eps, "mps_re": scene.mps_re})
+              params={"spacing": parts.eps, "mps_re": scene.mps_re},
+              window=scene.window if pruned else None)
     s.image_part()
     if "layer" in needs:
         s.layer()
@@ -73,6 +90,16 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
         s.wall()
     s.seconds = time.perf_counter() - t0
     return s
+
+
+def _targets(scene: Scene, domain, x: np.ndarray, band: np.ndarray, band_only: bool
+             ) -> np.ndarray:
+    """Which particles the operators are evaluated at: all, the band's (``band_only``), and of
+    those the ones inside the scene's window (sphverify.window)."""
+    chosen = band.copy() if band_only else np.ones(len(x), bool)
+    if scene.window is not None:
+        chosen &= window.inside(x, scene.window, domain)
+    return chosen
 
 
 def quadrature_cells(parts, h: float, per_h: int) -> float:
