@@ -291,11 +291,13 @@ def _bench(json_path: str | None, sizes: str, out: str) -> int:
         values = [int(float(s)) for s in sizes.split(",")]
     except (ValueError, OverflowError):
         raise UsageError(f"--sizes: expected numbers like 1e4,1e5, got '{sizes}'") from None
-    for n in values:   # fewer than 10 x 10 particles time the calls, not the loops; below
-        # 2 x 2 no pair is left (a traceback until this check)
+    for i, n in enumerate(values):   # fewer than 10 x 10 particles time the calls, not the
+        # loops; below 2 x 2 no pair is left (a traceback until this check)
         if not BENCH_SMALLEST <= n <= MAX_PARTICLES:
             raise UsageError(f"--sizes: {n} particles is outside {BENCH_SMALLEST} ... "
                              f"{MAX_PARTICLES:.0e} (the largest level a scene may have)")
+        if n in values[:i]:          # it was timed twice, and its scaling point counted twice
+            raise UsageError(f"--sizes: {n} is given twice")
     check_output(Path(out).parent, files=(Path(out).name,))   # before minutes of timing
     if json_path:
         check_file(json_path)

@@ -66,6 +66,7 @@ def test_bad_scene_is_one_line_and_exit_2(tmp_path, capsys, text, message):
     (["bench", "--sizes", "0"], "outside 100"),          # a traceback until a 1 x 1 lattice
     (["bench", "--sizes", "1e4,1e9"], "outside 100"),    # ran out of memory
     (["bench", "--sizes", "inf"], "--sizes"),
+    (["bench", "--sizes", "1e3,1000"], "1000 is given twice"),   # timed and fitted twice
     (["bench", "--sizes", "1000", "--json", "/proc/x.json"], "a system path"),   # after the
     (["bench", "--sizes", "1000", "--json", "/no/such/dir/x.json"], "no folder"),  # timing
     (["run", "periodic-1d", "--max-dofs", "1e400"], "positive whole number"),    # OverflowError
