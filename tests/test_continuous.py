@@ -74,3 +74,57 @@ def test_quadrature_error_estimate_is_in_ref_err():
     cont, disc = r[r.level == "continuous"], r[r.level == "discrete"]
     assert (cont.ref_err > 0).all() and (cont.ref_err < 1e-6 * cont.err_linf_all).all()
     assert (disc.ref_err == 0).all()
+
+
+@pytest.mark.parametrize("treatment", ["adami2012", "marrone2011"])
+def test_dummy_layers_at_the_continuous_level_are_nested_adaptive_quadrature(treatment):
+    # the dummies' values are integrals over the fluid (Adami: the Shepard average at the dummy;
+    # Marrone: the linear MLS value at its mirror point), then 2 u(0) - that (Dirichlet data):
+    # scipy's adaptive quadrature of both nested integrals gives the continuous interpolation
+    # at the first band targets, independently of the Gauss nodes (measured <= 1.2e-10 of the
+    # error, wendland-c4, h = 0.02 and 0.01)
+    from scipy.integrate import quad
+
+    from sphverify.kernels import get_kernel
+
+    h = 0.02
+    scene = _scene("exp(0.9*x) + sin(2*x + 0.3)", [h, h / 2], treatment, "interpolation")
+    kern = get_kernel("wendland-c4")
+    r = kern.support(h)
+    s = study.prepare(scene, "wendland-c4", h, h / 5.0, gauss=5)
+    field = study.fields(scene)["scalar"]
+    t = boundary.get_treatment(treatment)
+    form = operators.get_operator("interpolation", "plain")
+    got = study.evaluate(operators.assemble(form, boundary.source_blocks(t, s), s.x),
+                         boundary.value_maps(t, s, field, False), field.value(s.y),
+                         field.value(s.x))[:, 0]
+
+    def u(y):
+        return np.exp(0.9 * y) + np.sin(2 * y + 0.3)
+
+    def w(d):
+        return float(kern.value(np.array([abs(d)]), h, 1)[0])
+
+    def integral(f, a, b, at):
+        return quad(f, a, b, points=[p for p in at if a < p < b], limit=200, epsabs=0,
+                    epsrel=1e-13)[0]
+
+    def dummy_value(z):
+        if treatment == "adami2012":      # the Shepard average of the fluid at the dummy
+            knots = (z + h,)
+            return integral(lambda y: u(y) * w(z - y), 0.0, z + r, knots) / integral(
+                lambda y: w(z - y), 0.0, z + r, knots)
+        p = -z                            # Marrone: linear MLS at the mirror point
+        knots = (p - h, p, p + h)
+        m = [integral(lambda y, k=k: (y - p) ** k * w(p - y), 0.0, p + r, knots) for k in range(3)]
+        f = [integral(lambda y, k=k: (y - p) ** k * u(y) * w(p - y), 0.0, p + r, knots)
+             for k in range(2)]
+        c = np.linalg.solve([[m[0], m[1]], [m[1], m[2]]], [1.0, 0.0])
+        return c[0] * f[0] + c[1] * f[1]
+
+    for i in np.flatnonzero(s.x[:, 0] < h)[:2]:
+        x = s.x[i, 0]
+        want = (integral(lambda y, x=x: u(y) * w(x - y), 0.0, x + r, (x - h, x, x + h))
+                + integral(lambda z, x=x: (2 * u(0.0) - dummy_value(z)) * w(x - z), x - r,
+                           0.0, (x - h,)))
+        assert abs(got[i] - want) <= 1e-8 * abs(want - u(x)), (x, got[i], want)
