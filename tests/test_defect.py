@@ -138,7 +138,7 @@ def test_a_floor_told_apart_by_the_defect_alone_asks_for_a_companion(make_scene_
 
     sc = scene_from_dict(make_scene_dict(1))
     key = {"scene": sc.name, "kernel": sc.kernels[0], "operator": "gradient",
-           "variant": "difference", "treatment": sc.treatments[0], "level": "discrete",
+           "variant": "standard", "treatment": sc.treatments[0], "level": "discrete",
            "path": "fixed-ratio", "region": "interior", "norm": "linf"}
     results = pd.DataFrame([{"scene": sc.name, "kernel": sc.kernels[0], "role": "main",
                              "h": lv.h, "n_particles": 100} for lv in sc.levels])
@@ -232,3 +232,30 @@ def test_compiled_moments_equal_the_numpy_sums(make_scene_dict, treatment, op, v
             for g, w in zip(g_row, w_row):
                 scale = np.max(np.abs(w))
                 assert np.max(np.abs(g - w)) <= 1e-12 * scale
+
+
+def test_a_companion_is_made_at_the_finest_level_whose_memory_estimate_fits(make_scene_dict):
+    """The companion's level is the finest whose repeat at twice h/eps fits the run's memory
+    limit by its estimate, not by its particle pairs alone: a boundary integral's wall
+    quadrature on a box walled on every face had a 13.9 GiB companion run past an 8 GiB limit."""
+    import pandas as pd
+
+    from sphverify import budget
+    from sphverify.scene import scene_from_dict
+    from sphverify.study.rounds import companion_tasks
+
+    sc = scene_from_dict(make_scene_dict(1))
+    key = {"scene": sc.name, "kernel": sc.kernels[0], "operator": "gradient",
+           "variant": "standard", "treatment": sc.treatments[0], "level": "discrete",
+           "path": "fixed-ratio", "region": "interior", "norm": "linf",
+           "verdict": "flat", "evidence": f"flat: order +0.01; {NO_COMPANION}"}
+    results = pd.DataFrame([{"scene": sc.name, "kernel": sc.kernels[0], "role": "main",
+                             "h": lv.h, "n_particles": 100} for lv in sc.levels])
+    orders = pd.DataFrame([key])
+    finest = companion_tasks([sc], results, orders)[0]
+    size = budget.estimate(sc, finest).bytes
+    below = companion_tasks([sc], results, orders, max_memory=0.999 * size)
+    assert finest["resolution"] == len(sc.levels) - 1
+    assert [t["resolution"] for t in below] == [finest["resolution"] - 1]
+    assert budget.estimate(sc, below[0]).bytes <= 0.999 * size
+    assert companion_tasks([sc], results, orders, max_memory=1.0) == []

@@ -24,13 +24,20 @@ COMPANION_PAIRS = 1.2e7  # the largest companion measurement the study makes on 
 
 
 def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
-                    orders: pd.DataFrame) -> list[dict]:
+                    orders: pd.DataFrame, max_memory: float | None = None) -> list[dict]:
     """The companion measurements that flat cases need (``docs/verdicts.md``): per scene and
     kernel with a flat discrete case that has no continuous level to compare with, or a floor
     told apart by its lattice defect alone (whether the defect is the particle sum's or the
     continuous operator's shows only at twice h/eps), one task at the finest level whose repeat
-    at twice h/eps stays within :data:`COMPANION_PAIRS` pairs, for just the treatments and
-    operators of those cases."""
+    at twice h/eps stays within :data:`COMPANION_PAIRS` pairs and whose memory estimate
+    (``budget.estimate``) within ``max_memory`` (default: the run's default limit), for just
+    the treatments and operators of those cases. None is affordable: no companion, and the
+    cases stay "no companion measurement". (Checked by the pairs alone, a boundary integral's
+    companion on a box walled on every face was estimated at 13.9 GiB and ran, alone, past an
+    8 GiB limit: the wall quadrature's pairs are not the particles'.)"""
+    from .. import budget
+
+    limit = budget.default_max_memory() if max_memory is None else max_memory
     evidence = orders.evidence.fillna("")
     alone = evidence.str.contains(DEFECT_ALONE, regex=False)
     need = orders[(((orders.verdict == "flat")
@@ -44,18 +51,17 @@ def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
         ball = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[sc.dim]
         counts = results[(results.scene == name) & (results.kernel == kernel)
                          & (results.role == "main")].groupby("h").n_particles.max()
-        chosen = None     # the finest level whose companion is affordable
-        for i in range(len(sc.levels) - 1, -1, -1):
+        subset = {"treatments": sorted(set(cases.treatment)),
+                  "operators": sorted({f"{o}/{v}" for o, v in zip(cases.operator,
+                                                                  cases.variant)})}
+        for i in range(len(sc.levels) - 1, -1, -1):     # the finest affordable level
             lv = sc.levels[i]
             n = counts.get(lv.h, 0) * 2**sc.dim
-            if n * ball * (2.0 * radius(lv.h) / lv.eps) ** sc.dim <= COMPANION_PAIRS:
-                chosen = i
-                break
-        if chosen is None:
-            continue
-        out.append({"scene": sc.to_dict(), "kernel": kernel, "resolution": chosen,
+            task = {"scene": sc.to_dict(), "kernel": kernel, "resolution": i,
                     "level": "discrete", "vtu": None, "eps_factor": 0.5, "role": "companion",
-                    "treatments": sorted(set(cases.treatment)),
-                    "operators": sorted({f"{o}/{v}" for o, v in zip(cases.operator,
-                                                                    cases.variant)})})
+                    **subset}
+            if (n * ball * (2.0 * radius(lv.h) / lv.eps) ** sc.dim <= COMPANION_PAIRS
+                    and budget.estimate(sc, task).bytes <= limit):
+                out.append(task)
+                break
     return out

@@ -439,8 +439,8 @@ class _Rounds:
     while other scenes' next rounds were ready. The rows come out as the barriers gave them:
     every case, then the companions by scene name (and kernel), then the maps in scene order."""
 
-    def __init__(self, scenes: list[Scene], sweep_: _Sweep):
-        self.scenes, self.sweep = scenes, sweep_
+    def __init__(self, scenes: list[Scene], sweep_: _Sweep, limit: float | None = None):
+        self.scenes, self.sweep, self.limit = scenes, sweep_, limit
         self.by_name = {sc.name: sc for sc in scenes}
         self.pending: dict = {}          # future -> (batch, index, scene name), submitted order
         self.left = {sc.name: 0 for sc in scenes}     # a scene's unfinished cases
@@ -489,7 +489,8 @@ class _Rounds:
         cells = (twoscale.map_tasks(sc, cases, orders, get_kernel(sc.kernels[0]).support)
                  if sc.two_scale else [])
         self.later[sc.name] = tuple(self.sweep.start(todo) for todo in
-                                    (companion_tasks([sc], cases, orders), cells))
+                                    (companion_tasks([sc], cases, orders, self.limit),
+                                     cells))
         for batch in self.later[sc.name]:
             for i, f in batch.futures.items():
                 self.pending[f] = (batch, i, sc.name)
@@ -542,7 +543,7 @@ def run(scene: Scene | list[Scene], executor: str | Executor = "serial",
                    for p in _problems([sc for sc in scenes if sc.name in busy])]
         spectra.start(submit)
         _gathered(solving, lambda i, result: None)
-        results, orders = _Rounds(scenes, sweep_).run(todo)
+        results, orders = _Rounds(scenes, sweep_, limit).run(todo)
         spectra, heat = spectra.tables()
     provenance = results.groupby("scene")[["scene_hash", "code"]].first()
     orders = orders.join(provenance, on="scene")
