@@ -36,12 +36,18 @@ def _pairs(n: float, dim: int, radius: float, eps: float) -> float:
     return n * BALL[dim] * (radius / eps) ** dim
 
 
-def map_tasks(scene, results: pd.DataFrame, orders: pd.DataFrame, radius) -> list[dict]:
+def map_tasks(scene, results: pd.DataFrame, orders: pd.DataFrame, radius,
+              max_memory: float | None = None) -> list[dict]:
     """The tasks of the map of one scene on a box domain with walls, for its first kernel, for
     the band cases worth a map: on a fixed-ratio path those not consistent there; on a two-scale
     path every band case (the map's columns are fixed-ratio paths of their own). No companion
     measurement changes the choice (it turns a floor into saturated, inconsistent or flat, never
-    consistent: docs/verdicts.md), so the run starts a map beside its scene's companions."""
+    consistent: docs/verdicts.md), so the run starts a map beside its scene's companions.
+    A cell is measured when its pairs stay within MAP_PAIRS and its memory estimate
+    (``budget.estimate``) within ``max_memory`` (default: the run's default limit)."""
+    from . import budget
+
+    limit = budget.default_max_memory() if max_memory is None else max_memory
     kernel = scene.kernels[0]
     band = orders[(orders.scene == scene.name) & (orders.kernel == kernel)
                   & (orders.level == "discrete") & (orders.region == "band")
@@ -71,7 +77,7 @@ def map_tasks(scene, results: pd.DataFrame, orders: pd.DataFrame, radius) -> lis
         if _pairs(nb, scene.dim, radius(lv.h), cell) * 5**scene.dim <= MAP_PAIRS:
             out.append(base | {"level": "continuous", "quadrature": QUADRATURE,
                                "band_only": True})
-    return out
+    return [t for t in out if budget.estimate(scene, t).bytes <= limit]
 
 
 def _grid(ratios) -> list[float]:

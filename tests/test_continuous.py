@@ -106,8 +106,8 @@ def test_dummy_layers_at_the_continuous_level_are_nested_adaptive_quadrature(tre
         return float(kern.value(np.array([abs(d)]), h, 1)[0])
 
     def integral(f, a, b, at):
-        return quad(f, a, b, points=[p for p in at if a < p < b], limit=200, epsabs=0,
-                    epsrel=1e-13)[0]
+        return quad(f, a, b, points=[p for p in at if a < p < b], limit=200, epsabs=1e-16,
+                    epsrel=1e-12)[0]
 
     def dummy_value(z):
         if treatment == "adami2012":      # the Shepard average of the fluid at the dummy

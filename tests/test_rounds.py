@@ -119,6 +119,13 @@ def test_a_scene_s_map_is_chosen_without_its_companions():
     tasks = twoscale.map_tasks(scene, cases, before, support)
     assert tasks and tasks == twoscale.map_tasks(scene, measured, after, support)
     assert (results.role == "map").sum() > 0
+    # a cell whose memory estimate exceeds the run's limit is not measured, the others are
+    from sphverify import budget
+
+    sizes = sorted(budget.estimate(scene, t).bytes for t in tasks)
+    within = twoscale.map_tasks(scene, cases, before, support, max_memory=sizes[-1] * 0.999)
+    assert 0 < len(within) < len(tasks) and all(t in tasks for t in within)
+    assert all(budget.estimate(scene, t).bytes <= sizes[-1] * 0.999 for t in within)
 
 
 class _Recording(Executor):

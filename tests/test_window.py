@@ -126,3 +126,19 @@ def test_the_estimate_of_a_window_is_below_the_whole_domains_and_above_the_pairs
     counted += dummy.shepard_weights(s, lay.y).nnz
     counted += dummy.mls_weights(s, lay.foot - lay.depth[:, None] * lay.normal).nnz
     assert got.pairs > counted
+
+
+def test_a_users_treatment_keeps_every_source(monkeypatch):
+    # a plugin's values may draw on the fluid farther than window.REACH supports: with one in
+    # the scene the window chooses the targets alone
+    from sphverify import window
+
+    assert window.prune(["shepard", "adami2012"])
+    assert not window.prune(["shepard", "a-users-own"])          # not one of the package's
+    part = scene_from_dict(_with(CHANNEL, window=[[1.3, 1.55], [0.0, 1.0]]))
+    lv = part.levels[-1]
+    cut = prepare(part, "wendland-c4", lv.h, lv.eps)
+    monkeypatch.setattr(window, "prune", lambda treatments: False)
+    kept = prepare(part, "wendland-c4", lv.h, lv.eps)
+    assert len(kept.x) == len(cut.x) and len(cut.y) < len(kept.y)
+    assert kept.window is None and len(kept.y) == round(4.0 / lv.eps) * round(1.0 / lv.eps)

@@ -486,8 +486,8 @@ class _Rounds:
         """``sc``'s cases are in: start its companions and its map."""
         cases = self.main.frame(sc.name)
         orders = analysis.orders_table(cases)
-        cells = (twoscale.map_tasks(sc, cases, orders, get_kernel(sc.kernels[0]).support)
-                 if sc.two_scale else [])
+        cells = (twoscale.map_tasks(sc, cases, orders, get_kernel(sc.kernels[0]).support,
+                                    self.limit) if sc.two_scale else [])
         self.later[sc.name] = tuple(self.sweep.start(todo) for todo in
                                     (companion_tasks([sc], cases, orders, self.limit),
                                      cells))
