@@ -236,8 +236,9 @@ def test_compiled_moments_equal_the_numpy_sums(make_scene_dict, treatment, op, v
 
 def test_a_companion_is_made_at_the_finest_level_whose_memory_estimate_fits(make_scene_dict):
     """The companion's level is the finest whose repeat at twice h/eps fits the run's memory
-    limit by its estimate, not by its particle pairs alone: a boundary integral's wall
-    quadrature on a box walled on every face had a 13.9 GiB companion run past an 8 GiB limit."""
+    limit by its estimate, not by its particle pairs alone: on a box walled on every face the
+    boundary integrals' wall quadrature had a companion estimated at 21.5 GiB run past an 8 GiB
+    limit."""
     import pandas as pd
 
     from sphverify import budget

@@ -32,9 +32,10 @@ def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
     at twice h/eps stays within :data:`COMPANION_PAIRS` pairs and whose memory estimate
     (``budget.estimate``) within ``max_memory`` (default: the run's default limit), for just
     the treatments and operators of those cases. None is affordable: no companion, and the
-    cases stay "no companion measurement". (Checked by the pairs alone, a boundary integral's
-    companion on a box walled on every face was estimated at 13.9 GiB and ran, alone, past an
-    8 GiB limit: the wall quadrature's pairs are not the particles'.)"""
+    cases stay "no companion measurement". (Checked by the pairs alone, the companion of the
+    whole catalogue at a corner of a box walled on every face, h = 0.09, was estimated at
+    21.5 GiB and ran, alone, past an 8 GiB limit: the wall quadrature's pairs are not the
+    particles'.)"""
     from .. import budget
 
     limit = budget.default_max_memory() if max_memory is None else max_memory
