@@ -73,7 +73,7 @@ from .kernels import KERNELS
 from .scene import SceneError
 
 __all__ = ["Estimate", "estimate", "estimates", "bytes_per_pair", "check", "parse_size",
-           "default_max_memory"]
+           "default_max_memory", "limit"]
 
 TRANSIENT = {1: 85.0, 2: 95.0, 3: 105.0}    # bytes per pair while a block is built
 BASE = {1: 16.0, 2: 58.0, 3: 70.0}           # pair indices, x_ij, V W, V W'/r and the
@@ -110,6 +110,11 @@ def parse_size(text: str) -> int:
         raise ValueError(f"--max-memory: {text} is more than any machine has (at most "
                          f"{MAX_SIZE / 2**50:g} PiB)")
     return int(size)
+
+
+def limit(max_memory: float | None = None) -> float:
+    """The run's memory limit in bytes: ``max_memory``, or :func:`default_max_memory`."""
+    return default_max_memory() if max_memory is None else max_memory
 
 
 def default_max_memory() -> int:

@@ -47,7 +47,7 @@ def map_tasks(scene, results: pd.DataFrame, orders: pd.DataFrame, radius,
     (``budget.estimate``) within ``max_memory`` (default: the run's default limit)."""
     from . import budget
 
-    limit = budget.default_max_memory() if max_memory is None else max_memory
+    limit = budget.limit(max_memory)
     kernel = scene.kernels[0]
     band = orders[(orders.scene == scene.name) & (orders.kernel == kernel)
                   & (orders.level == "discrete") & (orders.region == "band")

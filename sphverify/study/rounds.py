@@ -38,7 +38,7 @@ def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
     particles'.)"""
     from .. import budget
 
-    limit = budget.default_max_memory() if max_memory is None else max_memory
+    limit = budget.limit(max_memory)
     evidence = orders.evidence.fillna("")
     alone = evidence.str.contains(DEFECT_ALONE, regex=False)
     need = orders[(((orders.verdict == "flat")

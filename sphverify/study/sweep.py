@@ -116,7 +116,7 @@ def preflight(scenes: list[Scene], executor: str | Executor = "serial",
     line; returns (workers, the memory limit): a process pool has a worker per core, and runs
     as many tasks at once as fit in the limit together (``admission``)."""
     check_distinct(scenes)
-    limit = budget.default_max_memory() if max_memory is None else max_memory
+    limit = budget.limit(max_memory)
     budget.check(scenes, limit)
     return ((os.cpu_count() or 1) if executor == "processes" else 1), limit
 
