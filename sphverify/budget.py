@@ -147,9 +147,9 @@ def bytes_per_pair(dim: int, arrays: int, scratch: int | None = None) -> float:
 
 
 def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[bool],
-           band: bool) -> tuple[float, float]:
+           band: bool, box=None) -> tuple[float, float]:
     """(targets, pairs): the particles at spacing ~eps (``band``: those of a layer of the
-    support's depth, ``particles.layer_volume``; with a window, at most those its box holds),
+    support's depth, ``particles.layer_volume``; with a window's ``box``, at most those it holds),
     and their pairs with sources of ``density`` per unit volume inside the domain widened on
     the axes with ``images``."""
     from .particles import layer_volume
@@ -162,8 +162,8 @@ def _pairs(scene, geo, eps: float, radius: float, density: float, images: list[b
         n = math.prod(lengths) / eps**dim
     if band:
         n = min(n, layer_volume(geo, radius) / eps**dim)
-    if scene.window is not None:     # a particle per eps^d, the window one eps wider
-        n = min(n, _in_window(scene, geo, eps, radius if band else None) / eps**dim)
+    if box is not None:     # a particle per eps^d, the window one eps wider
+        n = min(n, _in_window(box, geo, eps, radius if band else None) / eps**dim)
     reach = math.prod(length + (2 * min(radius, length) if img else 0.0)
                       for length, img in zip(lengths, images))
     return n, n * min(_BALL[dim] * radius**dim, reach) * density
@@ -188,11 +188,11 @@ def _layer_pairs(geo, radius: float, density: float, dim: int, box=None) -> floa
     return volume * density * _BALL[dim] * radius**dim * density
 
 
-def _in_window(scene, geo, eps: float, band: float | None) -> float:
-    """The volume in which the window holds particles (the window widened by eps/2: a lattice
+def _in_window(box, geo, eps: float, band: float | None) -> float:
+    """The volume in which the window's ``box`` holds particles (widened by eps/2: a lattice
     site on its edge), within the domain's bounding box, and with ``band`` (the support)
     within that depth of a wall (``window.near_walls``)."""
-    box = window.widened(scene.window, 0.5 * eps)
+    box = window.widened(box, 0.5 * eps)
     held = window.overlap(box, list(zip(geo.lo, geo.hi)))
     return held if band is None else min(held, window.near_walls(geo, band, box, False))
 
@@ -253,18 +253,19 @@ def estimate(scene, task: dict) -> Estimate:
     lv = replace(lv, eps=lv.eps * task.get("eps_factor", 1.0))
     radius = KERNELS[kernel].support(lv.h)
     band = scene.targets == "band" or task.get("band_only", False)
+    box = None if scene.window is None else scene.window.at(lv.h)
     if level == "discrete":
-        n, pairs = _pairs(scene, geo, lv.eps, radius, lv.eps**-dim, images, band)
-        layer = interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim, scene.window)
+        n, pairs = _pairs(scene, geo, lv.eps, radius, lv.eps**-dim, images, band, box)
+        layer = interpolated * _layer_pairs(geo, radius, lv.eps**-dim, dim, box)
         key = f"discretization (level {i})"
     else:                     # 5-point and 3-point Gauss nodes, cells ~h/quadrature
         cell = _cell(scene, lv, geo, task.get("quadrature"))
         n, pairs, layer = 0.0, 0.0, 0.0
         for g in (5, 3):
             density = (g / cell) ** dim
-            n, p = _pairs(scene, geo, lv.eps, radius, density, images, band)
+            n, p = _pairs(scene, geo, lv.eps, radius, density, images, band, box)
             pairs += p
-            layer += interpolated * _layer_pairs(geo, radius, density, dim, scene.window)
+            layer += interpolated * _layer_pairs(geo, radius, density, dim, box)
         key = f"study.quadrature (continuous level {i})"
     if walled:
         pairs += _wall_pairs(geo, n, lv, KERNELS[kernel], radius, dim)

@@ -22,7 +22,8 @@ choices — the command line turns it into exit code 2. The schema (README.md, "
                       stability_h? (the levels of the spectra and heat runs, by h; all),
                       targets? ("all", or "band": evaluated at the band particles alone),
                       window? ([[lo, hi], ...] per axis: evaluated at the particles inside
-                      that box alone, sphverify.window),
+                      that box alone; {origin = [x0, ...], h = [[lo, hi], ...]}: the box
+                      x0 + [lo, hi] h of each level; sphverify.window),
                       heat? (a fem.ReferenceProblem heat table: exact in x and t, time, ...)
 """
 
@@ -42,6 +43,7 @@ from .geometry import Box, make_domain
 from .kernels import KERNELS
 from .paths import PathError, is_name, one_line, read_bounded
 from .tables import SceneError, check_keys, fail, floats, get
+from .window import Window
 
 __all__ = ["Scene", "Level", "SceneError", "load_scene", "scene_from_dict", "check_distinct"]
 
@@ -82,7 +84,7 @@ class Scene:
     quadrature: int = 16
     two_scale: bool = False   # measure the two-scale map of the band (sphverify.twoscale)
     targets: str = "all"      # "band": the operators are evaluated at the band particles alone
-    window: tuple[tuple[float, float], ...] | None = None   # ... and inside this box alone
+    window: Window | None = None   # ... and inside this box alone (sphverify.window)
     stability: tuple[str, ...] = ()   # operator spectra: sphverify.stability
     stability_h: tuple[float, ...] = ()   # the levels (by h) of the spectra and heat runs; all
     heat: dict | None = None          # a heat problem to step (fem.ReferenceProblem.to_dict())
@@ -289,7 +291,7 @@ def _check_resolved(domain: dict, levels: list[Level], lattice: str, lo, hi) -> 
 
 
 def _check_nodes(domain: dict, geo, volume: float, levels: list[Level], kernels: list,
-                 quad: int, targets: str, box, treatments: list) -> None:
+                 quad: int, targets: str, win: Window | None, treatments: list) -> None:
     """The continuous level's quadrature nodes (5 Gauss points per cell and axis, cells h/quad)
     at every level, at most MAX_PARTICLES * 4: over the domain, the strip the band's supports
     reach with ``targets = "band"``, or a box's or a polygon's cells within the window's reach
@@ -297,13 +299,14 @@ def _check_nodes(domain: dict, geo, volume: float, levels: list[Level], kernels:
     from . import window
 
     dim = len(geo.lo)
-    cut = box is not None and domain["kind"] in (*BOX_KINDS, "lshape") and window.prune(
+    cut = win is not None and domain["kind"] in (*BOX_KINDS, "lshape") and window.prune(
         treatments)
     for lv in levels:
         support = max(KERNELS[k].support(lv.h) for k in kernels)
         nodes = volume if targets == "all" else _strip_volume(geo, 2.0 * support, volume)
         if cut:
-            nodes = min(nodes, window.overlap(window.widened(box, window.REACH * support),
+            nodes = min(nodes, window.overlap(window.widened(win.at(lv.h),
+                                                             window.REACH * support),
                                               list(zip(geo.lo, geo.hi))))
         n_nodes = nodes * (5 * quad / lv.h) ** dim
         if n_nodes > MAX_PARTICLES * 4:
@@ -314,36 +317,45 @@ def _check_nodes(domain: dict, geo, volume: float, levels: list[Level], kernels:
 
 
 def _window(study: dict, domain: dict, dim: int, levels: list[Level], lattice: str,
-            jitter: float, seed: int, kernels: list):
-    """``[study] window``: one [lo, hi] per axis (lo < hi, finite), a box that holds a target
-    at every level -- a band particle of the smallest support, when the domain has walls (a
-    window inside the interior measures no wall; ``targets = "band"`` keeps the band alone)."""
+            jitter: float, seed: int, kernels: list) -> Window | None:
+    """``[study] window``: one [lo, hi] per axis (lo < hi, finite) in length units, or a table
+    ``{origin = [x0, ...], h = [[lo, hi], ...]}`` (the box x0 + [lo, hi] h of each level); a
+    box that holds a target at every level -- a band particle of the smallest support, when
+    the domain has walls (a window inside the interior measures no wall; ``targets = "band"``
+    keeps the band alone)."""
     if "window" not in study:
         return None
     from .particles import fill
     from .window import inside
 
-    raw = get(study, "window", list, "study")
+    raw = get(study, "window", (list, dict), "study")
+    key, origin = "study.window", None
+    if isinstance(raw, dict):
+        check_keys(raw, {"origin", "h"}, key)
+        origin = tuple(floats(get(raw, "origin", list, key), f"{key}.origin"))
+        if len(origin) != dim:
+            fail(f"{key}.origin", f"expected {dim} coordinates, got {len(origin)}")
+        key = f"{key}.h"
+        raw = get(raw, "h", list, "study.window")
     if len(raw) != dim or not all(isinstance(p, list) and len(p) == 2 for p in raw):
-        fail("study.window", f"expected one [lo, hi] per axis ({dim}), got "
-                             f"{one_line(repr(raw), 60)}")
-    box = tuple(tuple(floats(p, f"study.window[{k}]")) for k, p in enumerate(raw))
-    for k, (lo, hi) in enumerate(box):
+        fail(key, f"expected one [lo, hi] per axis ({dim}), got {one_line(repr(raw), 60)}")
+    win = Window(tuple(tuple(floats(p, f"{key}[{k}]")) for k, p in enumerate(raw)), origin)
+    for k, (lo, hi) in enumerate(win.bounds):
         if not lo < hi:
-            fail(f"study.window[{k}]", f"expected lo < hi, got [{lo:g}, {hi:g}]")
+            fail(f"{key}[{k}]", f"expected lo < hi, got [{lo:g}, {hi:g}]")
     geo = make_domain(domain)
     walls = not all(getattr(geo, "periodic", (False,)))
     support = min(KERNELS[k].support(1.0) for k in kernels)
     for i, lv in enumerate(levels):
         x = fill(geo, lv.eps, lattice, jitter, seed).x
-        held = inside(x, box, geo)
+        held = inside(x, win.at(lv.h), geo)
         if walls:
             held &= geo.wall_distance(x) < support * lv.h
         if not held.any():
             what = "band particle" if walls else "particle"
             fail("study.window", f"holds no {what} at level {i} (h = {lv.h:g}, eps = "
                                  f"{lv.eps:g}): widen it or move it to a wall")
-    return box
+    return win
 
 
 def _stability(names: list) -> tuple[str, ...]:

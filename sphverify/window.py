@@ -1,6 +1,16 @@
 """A scene's window: the operators evaluated at the particles inside an axis-aligned box alone
 (``[study] window = [[lo, hi], ...]``, one pair per axis), and the sources those targets reach.
 
+The box is fixed in length units, or scaled with each level's smoothing length about a point
+(``window = {origin = [x0, ...], h = [[lo, hi], ...]}``: x0 + lo h <= x <= x0 + hi h). A scaled
+window about a corner keeps the targets at the same scaled positions (x - x0)/h at every level
+of a fixed ratio h/eps whose lattice the corner aligns, so the band's L-infinity error there is
+h^p times one function of the scaled position and the field's derivatives at the corner, and the
+fitted order is that of the corner alone. A box fixed in length units holds more supports at
+every finer level: its band error is a maximum over a region whose scaled shape changes, which may be drawn
+from the corner at one level and from the flat walls or the window's far edge at the next
+(docs/theory.md §4.24).
+
 A wall's behaviour near a corner, on one stretch of a curved wall, or along one column of a
 channel whose field varies slowly along it, is measured at the targets there; the rest of the
 domain only costs. The window keeps the targets inside the box (the band's of them with
@@ -25,11 +35,28 @@ may reach farther than the package's own: with one in the scene no source is dro
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["REACH", "inside", "on_axis", "overlap", "widened", "near_walls", "prune"]
+__all__ = ["REACH", "Window", "inside", "on_axis", "overlap", "widened", "near_walls", "prune"]
 
 REACH = 4.0      # supports: how far from a target the package's treatments draw the fluid
+
+
+@dataclass(frozen=True)
+class Window:
+    """A scene's window: ``bounds`` one (lo, hi) per axis, in length units (``origin`` None) or
+    in units of the level's h about ``origin``."""
+
+    bounds: tuple[tuple[float, float], ...]
+    origin: tuple[float, ...] | None = None
+
+    def at(self, h: float) -> tuple[tuple[float, float], ...]:
+        """The box of the level with smoothing length ``h``."""
+        if self.origin is None:
+            return self.bounds
+        return tuple((x0 + lo * h, x0 + hi * h) for x0, (lo, hi) in zip(self.origin, self.bounds))
 
 
 def inside(x: np.ndarray, window, domain, margin: float = 0.0) -> np.ndarray:

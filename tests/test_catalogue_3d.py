@@ -253,6 +253,41 @@ def test_band_orders_of_a_small_slab(small_slab, pick, treatment, operator, vari
     assert row.order == pytest.approx(order, abs=tol)
 
 
+# --- band orders at a corner of a box walled on every face (§4.12, §4.22, §4.24) --------------
+CORNER = [   # (treatment, operator, variant, order, tol)
+    ("ghost-antisymmetric", "interpolation", "plain", 2.0, 0.3),     # composed odd mirror, m = 2
+    ("ghost-antisymmetric", "gradient", "standard", 1.0, 0.15),
+    ("shepard", "interpolation", "plain", 1.0, 0.15),
+    ("takeda", "interpolation", "plain", 1.0, 0.15),    # m* = 1 at a corner (2 on the slab above)
+    ("takeda-gamma", "laplacian", "morris", -1.0, 0.15),  # 1/gamma no longer helps (1 above)
+]
+
+
+@pytest.fixture(scope="module")
+def small_corner(make_scene_dict):
+    """catalogue-box3d-corner's field and window on a cube 4h wide at the coarsest level: the
+    direct sums and the mirror images of the targets within 2h of the corner reach 4h."""
+    sc = sv.scene_from_dict(make_scene_dict(
+        dim=3, domain={"kind": "box", "bounds": [[0.0, 0.1]] * 3},
+        field={"kind": "analytic", "boundary": "dirichlet",
+               "u": "exp(0.9*x + 0.6*y + 0.7*z) + 0.5*sin(1.2*x + 0.9*y + 1.1*z - 0.5)"},
+        discretization={"kernels": ["wendland-c4"], "h": [0.025, 0.0125, 0.00625],
+                        "h_over_eps": 4.0},
+        study={"operators": ["interpolation", "gradient/standard", "laplacian/morris"],
+               "treatments": sorted({c[0] for c in CORNER}), "targets": "band",
+               "window": {"origin": [0.0, 0.0, 0.0], "h": [[0.0, 2.0]] * 3}}))
+    return sv.run(sc).orders
+
+
+@pytest.mark.parametrize("treatment,operator,variant,order,tol", CORNER,
+                         ids=[f"{c[0]}-{c[1]}-{c[2]}" for c in CORNER])
+def test_band_orders_at_a_box_corner(small_corner, pick, treatment, operator, variant, order,
+                                     tol):
+    row = pick(small_corner, treatment, operator, variant)
+    assert row.verdict in ("consistent", "divergent"), row.verdict
+    assert row.order == pytest.approx(order, abs=tol)
+
+
 # --- the interior tolerances of catalogue-box3d (§2.7) ---------------------------------------
 def test_interior_tolerances_cover_the_region_growth():
     """Each interior entry of catalogue-box3d has tol in [0.15 + delta, max(0.3, 0.15 + delta +

@@ -66,6 +66,7 @@ def _values(scene, gauss, band_only=False):
            levels=["continuous"], targets="band", quadrature=2,
            treatments=["ghost-antisymmetric", "adami2012", "marrone2011", "boundary-integral"]),
      [[3.8, 4.0], [0.0, 1.0]], 5, True),                    # a box's Gauss nodes, axis by axis
+    (LSHAPE, {"origin": [0.0, 0.0], "h": [[-2.0, 2.0], [-2.0, 2.0]]}, 5, True),   # scaled with h
 ])
 def test_the_targets_inside_the_window_get_the_whole_domains_values(data, window, gauss,
                                                                    band_only):
@@ -94,10 +95,44 @@ def test_a_window_without_a_band_particle_is_refused():
     ([[0.0, "a"], [0.0, 1.0]], r"study.window\[0\]\[1\]: expected a finite number"),
     ([[0.0, float("inf")], [0.0, 1.0]], r"study.window\[0\]\[1\]: expected a finite number"),
     ("box", r"study.window: expected list"),
+    ({"origin": [0.0], "h": [[0.0, 1.0], [0.0, 1.0]]},
+     r"study.window.origin: expected 2 coordinates, got 1"),
+    ({"origin": [0.0, 0.0], "h": [[0.0, 1.0]]},
+     r"study.window.h: expected one \[lo, hi\] per axis \(2\)"),
+    ({"origin": [0.0, 0.0], "h": [[1.0, 0.0], [0.0, 1.0]]},
+     r"study.window.h\[0\]: expected lo < hi, got \[1, 0\]"),
+    ({"origin": [0.0, "x"], "h": [[0.0, 1.0], [0.0, 1.0]]},
+     r"study.window.origin\[1\]: expected a finite number"),
+    ({"origin": [0.0, 0.0]}, r"study.window.h: missing"),
+    ({"origin": [0.0, 0.0], "h": [[0.0, 1.0], [0.0, 1.0]], "scale": 2},
+     r"study.window.scale: unknown key \(valid: h, origin\)"),
 ])
 def test_a_malformed_window_is_one_line(window, message):
     with pytest.raises(SceneError, match=message):
         scene_from_dict(_with(CHANNEL, window=window))
+
+
+def test_a_scaled_window_holds_the_same_scaled_targets_at_every_level():
+    # docs/theory.md §4.24: about a corner the lattice aligns, the targets (x - x0)/h repeat
+    data = {"name": "w-corner", "dim": 3,
+            "domain": {"kind": "box", "bounds": [[0.0, 0.2], [0.0, 0.2], [0.0, 0.2]]},
+            "field": {"kind": "analytic", "u": "exp(0.9*x + 0.6*y + 0.7*z)",
+                      "boundary": "dirichlet"},
+            "discretization": {"kernels": ["wendland-c4"], "h": [0.05, 0.025],
+                               "h_over_eps": 4.0},
+            "study": {"operators": ["interpolation"], "treatments": ["ghost-antisymmetric"],
+                      "targets": "band",
+                      "window": {"origin": [0.0, 0.0, 0.0], "h": [[0.0, 2.0]] * 3}}}
+    scene = scene_from_dict(data)
+    scaled = []
+    for lv in scene.levels:
+        s = prepare(scene, "wendland-c4", lv.h, lv.eps, band_only=True)
+        scaled.append(np.array(sorted(map(tuple, np.round(s.x / lv.h, 12)))))
+    assert len(scaled[0]) == 8**3
+    assert np.array_equal(scaled[0], scaled[1])
+    fixed = scene_from_dict(_with(data, window=[[0.0, 0.1]] * 3))     # 2h at the coarse level
+    lv = fixed.levels[-1]
+    assert len(prepare(fixed, "wendland-c4", lv.h, lv.eps, band_only=True).x) > 8**3
 
 
 def test_the_spectra_refuse_a_window():

@@ -34,7 +34,7 @@ def has_interior(scene: Scene, kernel_name: str) -> bool:
     for level in sorted(scene.levels, key=lambda lv: lv.h):     # the smallest support first
         parts = fill(domain, level.eps, scene.lattice, scene.jitter, scene.seed)
         deep = domain.wall_distance(parts.x) >= kernel.support(level.h)
-        if (deep & _targets(scene, domain, parts.x)).any():
+        if (deep & _targets(scene, domain, parts.x, level.h)).any():
             return True
     return False
 
@@ -58,15 +58,16 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     kernel = get_kernel(kernel_name)
     parts = fill(domain, eps, scene.lattice, scene.jitter, scene.seed)
     radius = kernel.support(h)
-    pruned = scene.window is not None and window.prune(scene.treatments)
+    box = None if scene.window is None else scene.window.at(h)
+    pruned = box is not None and window.prune(scene.treatments)
 
     def reach(c, k, slack=0.0):     # the sources' coordinates the window's targets reach
-        return window.on_axis(c, k, scene.window, domain, window.REACH * radius + slack)
+        return window.on_axis(c, k, box, domain, window.REACH * radius + slack)
 
     cell = None if gauss is None else quadrature_cells(parts, h, quad or scene.quadrature)
     src = parts if gauss is None else quadrature(domain, cell, gauss, reach if pruned else None)
     band = domain.wall_distance(parts.x) < radius
-    chosen = _targets(scene, domain, parts.x, band if band_only else None)
+    chosen = _targets(scene, domain, parts.x, h, band if band_only else None)
     x, volume = (parts.x, parts.volume) if chosen.all() else (parts.x[chosen],
                                                                parts.volume[chosen])
     band = band[chosen]
@@ -74,7 +75,7 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     if band_only and gauss is not None:
         near &= domain.wall_distance(src.x) < 2.0 * radius
     if pruned:
-        near &= window.inside(src.x, scene.window, domain, window.REACH * radius)
+        near &= window.inside(src.x, box, domain, window.REACH * radius)
     if not near.all():
         src = ParticleSet(src.x[near], src.volume[near], src.spacing)
     needs = {k for t in scene.treatments for k in boundary.get_treatment(t).sources}
@@ -82,7 +83,7 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     s = Setup(domain, kernel, h, parts.eps, x, volume, src.x, src.volume, radius, fluid, band,
               gauss=gauss, cell=cell, mirror_ghosts="mirror" in needs, lattice=scene.lattice,
               params={"spacing": parts.eps, "mps_re": scene.mps_re},
-              window=scene.window if pruned else None)
+              window=box if pruned else None)
     s.image_part()
     if "layer" in needs:
         s.layer()
@@ -92,13 +93,13 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     return s
 
 
-def _targets(scene: Scene, domain, x: np.ndarray, band: np.ndarray | None = None
+def _targets(scene: Scene, domain, x: np.ndarray, h: float, band: np.ndarray | None = None
              ) -> np.ndarray:
     """Which particles the operators are evaluated at: all, or the ``band`` mask's, and of
-    those the ones inside the scene's window (sphverify.window)."""
+    those the ones inside the scene's window at the level of ``h`` (sphverify.window)."""
     chosen = np.ones(len(x), bool) if band is None else band.copy()
     if scene.window is not None:
-        chosen &= window.inside(x, scene.window, domain)
+        chosen &= window.inside(x, scene.window.at(h), domain)
     return chosen
 
 
