@@ -7,9 +7,9 @@ window about a corner keeps the targets at the same scaled positions (x - x0)/h 
 of a fixed ratio h/eps whose lattice the corner aligns, so the band's L-infinity error there is
 h^p times one function of the scaled position and the field's derivatives at the corner, and the
 fitted order is that of the corner alone. A box fixed in length units holds more supports at
-every finer level: its band error is a maximum over a region whose scaled shape changes, which may be drawn
-from the corner at one level and from the flat walls or the window's far edge at the next
-(docs/theory.md §4.24).
+every finer level: its band error is a maximum over a region whose scaled shape changes, which
+may be drawn from the corner at one level and from the flat walls or the window's far edge at
+the next (docs/theory.md §4.24).
 
 A wall's behaviour near a corner, on one stretch of a curved wall, or along one column of a
 channel whose field varies slowly along it, is measured at the targets there; the rest of the

@@ -56,17 +56,31 @@ def test_mirror_images_fill_the_outside_of_a_disc(make_scene_dict):
     scene = sv.scene_from_dict(d)
     lv = scene.levels[1]
     s = study.prepare(scene, "wendland-c2", lv.h, lv.eps)
-    r = np.linalg.norm(s.images.y, axis=1)
+    img = boundary.images.images(s.domain, s.y, s.source_volume, s.radius, walls=True)
+    r = np.linalg.norm(img.y, axis=1)
     assert (r > 1.0).all() and (r < 1.0 + s.radius).all()
     d = 1.0 - np.linalg.norm(s.y, axis=1)
     near = d < s.radius
-    assert s.images.n == near.sum()
-    src = s.images.source
-    np.testing.assert_allclose(s.images.volume, s.source_volume[src] * (1 + d[src]) / (1 - d[src]),
+    assert img.n == near.sum()
+    src = img.source
+    np.testing.assert_allclose(img.volume, s.source_volume[src] * (1 + d[src]) / (1 - d[src]),
                                rtol=1e-14)
     np.testing.assert_allclose(r, 1.0 + d[src], rtol=1e-14)
     shell = np.pi * ((1.0 + s.radius) ** 2 - 1.0)
-    assert s.images.volume.sum() == pytest.approx(shell, rel=3e-2)
+    assert img.volume.sum() == pytest.approx(shell, rel=3e-2)
+    # the level keeps the images within some target's support, in their order, and no other
+    gap = np.linalg.norm(img.y[:, None, :] - s.x[None, :, :], axis=2).min(axis=1)
+    kept = gap < s.radius
+    assert 0 < s.images.n == kept.sum() < img.n
+    np.testing.assert_array_equal(s.images.y, img.y[kept])
+    np.testing.assert_array_equal(s.images.source, img.source[kept])
+    # ... and their block is the pairs a search of the kept images alone gives, bit for bit
+    fresh, cut = s.block(s.images.y, s.images.volume), s.image_block
+    for a, b in [(fresh.pairs.indptr, cut.pairs.indptr), (fresh.pairs.indices, cut.pairs.indices),
+                 (fresh.w, cut.w), (fresh.f, cut.f), (fresh.dx, cut.dx), (fresh.y, cut.y),
+                 (fresh.volume, cut.volume)]:
+        np.testing.assert_array_equal(a, b)
+    assert fresh.pairs.n_sources == cut.pairs.n_sources == s.images.n
 
 
 def test_re_entrant_corner_is_split_between_its_edges(make_scene_dict):
@@ -79,7 +93,7 @@ def test_re_entrant_corner_is_split_between_its_edges(make_scene_dict):
     scene = sv.scene_from_dict(d)
     lv = scene.levels[1]
     s = study.prepare(scene, "wendland-c2", lv.h, lv.eps)
-    y = s.images.y
+    y = boundary.images.images(s.domain, s.y, s.source_volume, s.radius, walls=True).y
     assert not s.domain.contains(y).any()
     assert len(np.unique(np.round(y / s.eps, 6), axis=0)) == len(y)
     quadrant = (y[:, 0] > 0) & (y[:, 1] < 0) & (y[:, 0] < 0.5) & (y[:, 1] > -0.5)

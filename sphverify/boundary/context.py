@@ -4,7 +4,7 @@ parts that treatments sum over, each made once per level and only when a treatme
 Parts (``Context.part``):
 
   "images"    periodic copies and, when a treatment of the scene uses them, the mirror ghosts
-              (``images.images``), with their block of pairs;
+              within some target's support (``images.images``), with their block of pairs;
   "layer"     a fixed layer of dummy particles outside the walls (``particles.layer``: the
               particles' grid continued; at the continuous level its quadrature nodes), each with
               its foot on the wall, outward normal, depth and wall name, and its block;
@@ -124,7 +124,14 @@ class Context:
         def build():
             img = images(self.domain, self.y, self.source_volume, self.radius,
                          walls=self.mirror_ghosts)
-            return img, self.block(img.y, img.volume)
+            blk = self.block(img.y, img.volume)
+            # a mirror ghost within no target's support gives nothing; the periodic copies
+            # stay (a dummy's interpolation reaches the fluid through them, boundary/dummy.py)
+            keep = ~img.wall_mask()
+            keep[blk.pairs.indices] = True
+            if keep.all():
+                return img, blk
+            return img.subset(keep), blk.kept(keep)
         return self.part("images", build)
 
     @property

@@ -54,6 +54,16 @@ class Images:
     def n(self) -> int:
         return len(self.y)
 
+    def subset(self, keep: np.ndarray) -> "Images":
+        """The images where ``keep`` (a mask) holds, in their order, each group cut alike."""
+        groups, start = [], 0
+        for g in self.groups:
+            k = keep[g.start:g.stop]
+            n = int(k.sum())
+            groups.append(ImageGroup(g.faces, start, start + n, tuple(p[k] for p in g.pre)))
+            start += n
+        return Images(self.y[keep], self.source[keep], self.volume[keep], tuple(groups))
+
     def wall_mask(self) -> np.ndarray:
         """True for images made by at least one wall reflection (the ghosts)."""
         mask = np.zeros(self.n, bool)

@@ -62,6 +62,9 @@ def _outside(ctx, treatment):
         if "mirror" in treatment.sources:
             img, blk = ctx.image_part()
             ghost = img.wall_mask()
+            used = np.zeros(img.n, bool)            # the images a band target sums over
+            used[blk.pairs.indices[_band_pairs(blk.pairs.indptr, ctx.band)[0]]] = True
+            ghost &= used
             normal, single = np.zeros_like(img.y), np.zeros(img.n, bool)
             if ghost.any():
                 _, normal[ghost], _, names = outside_frame(ctx.domain, img.y[ghost])
@@ -137,10 +140,8 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float, 
             continue
         seen = True
         vals = _pair_values(maps[k], u_src, u_own, rows, cols, keep)
-        beyond = np.flatnonzero(mask)           # the continuation, once per source
-        at = np.zeros(len(mask), np.int64)
-        at[beyond] = np.arange(len(beyond))
-        e = vals - field.value(blk.y[beyond])[at[cols]]
+        beyond, at = np.unique(cols, return_inverse=True)   # the continuation, once per source
+        e = vals - field.value(blk.y[beyond])[at]
         et = None
         if vector:
             nrm = normal[cols]

@@ -15,7 +15,7 @@ per-pair array written once and read once.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import numba
@@ -128,6 +128,19 @@ class Block:
     @property
     def surface(self) -> bool:
         return self.channel != "volume"
+
+    def kept(self, keep: np.ndarray) -> "Block":
+        """The same pairs over the sources where the mask ``keep`` holds, renumbered in their
+        order (every paired source must be kept): a neighbour search of the kept sources alone
+        gives these pairs, so no second search is made."""
+        index = np.cumsum(keep) - 1
+        p = self.pairs
+        pairs = Pairs(p.indptr, index[p.indices].astype(p.indices.dtype), int(keep.sum()))
+        return replace(self, pairs=pairs, y=self.y[keep],
+                       volume=None if self.volume is None else self.volume[keep],
+                       wall=None if self.wall is None else replace(
+                           self.wall, normal=self.wall.normal[keep],
+                           dirichlet=self.wall.dirichlet[keep]))
 
     @property
     def n_targets(self) -> int:
