@@ -254,38 +254,66 @@ def test_band_orders_of_a_small_slab(small_slab, pick, treatment, operator, vari
 
 
 # --- band orders at a corner of a box walled on every face (§4.12, §4.22, §4.24) --------------
-CORNER = [   # (treatment, operator, variant, order, tol)
-    ("ghost-antisymmetric", "interpolation", "plain", 2.0, 0.3),     # composed odd mirror, m = 2
-    ("ghost-antisymmetric", "gradient", "standard", 1.0, 0.15),
-    ("shepard", "interpolation", "plain", 1.0, 0.15),
-    ("takeda", "interpolation", "plain", 1.0, 0.15),    # m* = 1 at a corner (2 on the slab above)
-    ("takeda-gamma", "laplacian", "morris", -1.0, 0.15),  # 1/gamma no longer helps (1 above)
+CORNER = [   # (data, treatment, operator, variant, order, tol)
+    ("dirichlet", "ghost-antisymmetric", "interpolation", "plain", 2.0, 0.3),   # composed, m = 2
+    ("dirichlet", "ghost-antisymmetric", "gradient", "standard", 1.0, 0.15),
+    ("dirichlet", "shepard", "interpolation", "plain", 1.0, 0.15),
+    ("dirichlet", "takeda", "interpolation", "plain", 1.0, 0.15),   # m* = 1 at a corner (2 above)
+    ("dirichlet", "takeda-gamma", "laplacian", "morris", -1.0, 0.15),   # 1/gamma no help (1 above)
+    # the Neumann-corrected mirror's edge and corner ghosts carry 4ab d_a d_b u (m = 3): without
+    # the cross terms the corner quadrant's first derivative jumps and Morris is O(1)
+    ("neumann", "ghost-symmetric", "gradient", "corrected", 2.0, 0.15),
+    ("neumann", "ghost-symmetric", "laplacian", "morris", 1.0, 0.15),
 ]
 
 
 @pytest.fixture(scope="module")
 def small_corner(make_scene_dict):
-    """catalogue-box3d-corner's field and window on a cube 4h wide at the coarsest level: the
-    direct sums and the mirror images of the targets within 2h of the corner reach 4h."""
-    sc = sv.scene_from_dict(make_scene_dict(
-        dim=3, domain={"kind": "box", "bounds": [[0.0, 0.1]] * 3},
-        field={"kind": "analytic", "boundary": "dirichlet",
-               "u": "exp(0.9*x + 0.6*y + 0.7*z) + 0.5*sin(1.2*x + 0.9*y + 1.1*z - 0.5)"},
-        discretization={"kernels": ["wendland-c4"], "h": [0.025, 0.0125, 0.00625],
-                        "h_over_eps": 4.0},
-        study={"operators": ["interpolation", "gradient/standard", "laplacian/morris"],
-               "treatments": sorted({c[0] for c in CORNER}), "targets": "band",
-               "window": {"origin": [0.0, 0.0, 0.0], "h": [[0.0, 2.0]] * 3}}))
-    return sv.run(sc).orders
+    """catalogue-box3d-corner's field and window on a cube 4h wide at the coarsest level (the
+    direct sums and the mirror images of the targets within 2h of the corner reach 4h), with
+    Dirichlet and with Neumann data: {data: orders}."""
+    out = {}
+    for data in ("dirichlet", "neumann"):
+        treatments = sorted({c[1] for c in CORNER if c[0] == data})
+        sc = sv.scene_from_dict(make_scene_dict(
+            dim=3, domain={"kind": "box", "bounds": [[0.0, 0.1]] * 3},
+            field={"kind": "analytic", "boundary": data,
+                   "u": "exp(0.9*x + 0.6*y + 0.7*z) + 0.5*sin(1.2*x + 0.9*y + 1.1*z - 0.5)"},
+            discretization={"kernels": ["wendland-c4"], "h": [0.025, 0.0125, 0.00625],
+                            "h_over_eps": 4.0},
+            study={"operators": ["interpolation", "gradient/standard", "gradient/corrected",
+                                 "laplacian/morris"],
+                   "treatments": treatments, "targets": "band",
+                   "window": {"origin": [0.0, 0.0, 0.0], "h": [[0.0, 2.0]] * 3}}))
+        out[data] = sv.run(sc).orders
+    return out
 
 
-@pytest.mark.parametrize("treatment,operator,variant,order,tol", CORNER,
-                         ids=[f"{c[0]}-{c[1]}-{c[2]}" for c in CORNER])
-def test_band_orders_at_a_box_corner(small_corner, pick, treatment, operator, variant, order,
-                                     tol):
-    row = pick(small_corner, treatment, operator, variant)
+@pytest.mark.parametrize("data,treatment,operator,variant,order,tol", CORNER,
+                         ids=[f"{c[0]}-{c[1]}-{c[2]}-{c[3]}" for c in CORNER])
+def test_band_orders_at_a_box_corner(small_corner, pick, data, treatment, operator, variant,
+                                     order, tol):
+    row = pick(small_corner[data], treatment, operator, variant)
     assert row.verdict in ("consistent", "divergent"), row.verdict
     assert row.order == pytest.approx(order, abs=tol)
+
+
+def test_the_lattice_first_moment_defect_at_a_fixed_ratio():
+    """§4.24: sum_j (x_j - x_i) (x) grad W(x_i - x_j) V_j - I on the complete cartesian lattice
+    in 3-D (wendland-c4, at a site): the floor of the standard and difference gradients of a
+    treatment whose own error is below it (the Neumann-corrected mirror at the corner)."""
+    got = {}
+    for ratio in (3.0, 4.0):
+        eps = 1.0 / ratio
+        g = np.arange(-int(2 * ratio) - 1, int(2 * ratio) + 2) * eps
+        p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+        r = np.linalg.norm(p, axis=1)
+        p, r = p[(r > 0) & (r < 2.0)], r[(r > 0) & (r < 2.0)]
+        grad = -p / r[:, None] * KERNEL.derivative(r, 1.0, 3)[:, None]
+        moment = np.einsum("ja,jb->ab", p, grad) * eps**3
+        got[ratio] = np.abs(moment - np.eye(3)).max()
+    assert got[3.0] == pytest.approx(2.67e-5, rel=0.01)
+    assert got[4.0] == pytest.approx(3.0e-6, rel=0.01)
 
 
 # --- the interior tolerances of catalogue-box3d (§2.7) ---------------------------------------
