@@ -606,6 +606,8 @@ def test_balanced_pure_neumann_data_are_accepted(domain, f, g):
     (["x", "0"], True),                       # 1 in through no wall, out through x = 1
     (["4*y*(1 - y)", "0"], False),            # Poiseuille: in at x = 0, out at x = 1
     (["sin(pi*x)*cos(pi*y)", "-cos(pi*x)*sin(pi*y)"], False),
+    # zero on every wall up to round-off: a flux of 7.8e-17 of 7.8e-17 was refused before
+    (["sin(pi*x)*sin(pi*y)", "0"], False),
 ])
 def test_stokes_velocity_data_with_a_net_flux_are_refused(velocity, refused):
     """A velocity whose boundary data carry a net flux can be no divergence-free field: the
@@ -617,6 +619,40 @@ def test_stokes_velocity_data_with_a_net_flux_are_refused(velocity, refused):
             fem.check_problem(problem)
     else:
         fem.check_problem(problem)
+
+
+STOKES_V = ["2*x**2*(1 - x)**2*y*(1 - y)*(1 - 2*y)", "-2*x*(1 - x)*(1 - 2*x)*y**2*(1 - y)**2"]
+
+
+@pytest.mark.parametrize("kind, data, match", [
+    ("poisson", {"exact": "sin(x)*exp(y)", "f": "1"}, r"f = 1 but the exact solution gives 0 "),
+    ("poisson", {"exact": "x**2 + y**2", "f": "4"}, r"f = 4 but the exact solution gives -4 "),
+    ("stokes", {"exact_velocity": STOKES_V, "exact_pressure": "x", "f": ["0", "0"]},
+     r"f\[0\] = 0 but the exact solution gives "),
+    ("stokes", {"exact_velocity": ["sin(pi*x)*sin(pi*y)", "0"], "f": ["0", "0"]},
+     r"div exact_velocity = 0 but the exact solution gives "),
+    ("heat", {"exact": "exp(-t)*x*y", "f": "0", "time": 0.1},
+     r"f = 0 but the exact solution gives .* at t = 0$"),
+    ("heat", {"exact": "t + x*y", "f": "1 + t", "time": 0.1},
+     r"f = 1.1 but the exact solution gives 1 .* at t = 0.1$"),
+])
+def test_an_exact_solution_of_another_problem_is_refused(kind, data, match, monkeypatch):
+    """f and exact both given: the solve uses f and reports its error against exact, so an
+    exact that does not solve f (a sign, a forgotten term, a field that is not divergence-free)
+    would report the error of another problem. Before, it was accepted."""
+    monkeypatch.setattr(fem, "solve_discrete", lambda *a, **k: pytest.fail("solved"))
+    with pytest.raises(FEMError, match=match):
+        fem.check_problem(ReferenceProblem(kind, SQUARE, **data))
+
+
+@pytest.mark.parametrize("kind, data", [
+    ("poisson", {"exact": "sin(x)*exp(y)", "f": "0"}),
+    ("poisson", {"exact": "x**2 + y**2", "f": "-4"}),
+    ("heat", {"exact": "exp(-t)*x*y", "f": "-exp(-t)*x*y", "time": 0.1}),
+    ("stokes", {"exact_velocity": STOKES_V, "f": ["0", "0"]}),     # no pressure: div v alone
+])
+def test_an_exact_solution_of_the_problem_is_accepted(kind, data):
+    fem.check_problem(ReferenceProblem(kind, SQUARE, **data))
 
 
 def test_a_mesh_file_is_read_once_per_version(tmp_path, monkeypatch):

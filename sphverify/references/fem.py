@@ -356,10 +356,7 @@ class _Data:
             f = [_sym(t, dim, heat) for t in texts]
             labels = [f"f = {t!r}" for t in texts]
         elif field is not None and (not heat or _timed(problem.exact)):
-            u = [_sym(t, dim, heat) for t in field.components]
-            p = _sym(problem.exact_pressure, dim) if pressure is not None else sympy.Integer(0)
-            f = [-_laplacian(u[c], dim) + (sympy.diff(p, _SYMBOLS[c]) if ncomp > 1 else 0)
-                 + (sympy.diff(u[c], _TIME) if heat else 0) for c in range(ncomp)]
+            f = _source_of_exact(problem, dim)
             labels = ["the source from exact"] * ncomp
         else:
             f, labels = [sympy.Integer(0)] * ncomp, ["f"] * ncomp
@@ -374,6 +371,17 @@ class _Data:
     def source_at_final_time(self) -> list[Callable]:
         """The source components as ``g(x)`` at the final time (0 for steady problems)."""
         return [lambda x, fc=fc: fc(x, self.final_time) for fc in self.f]
+
+
+def _source_of_exact(problem: ReferenceProblem, dim: int) -> list[sympy.Expr]:
+    """The source an exact solution makes: -lap u (Poisson), -lap v_c + d_c p (Stokes, p = 0
+    without ``exact_pressure``), u_t - lap u (heat), one expression per component."""
+    heat, stokes = problem.kind == "heat", problem.kind == "stokes"
+    texts = problem.exact_velocity if stokes else [problem.exact]
+    u = [_sym(t, dim, heat) for t in texts]
+    p = _sym(problem.exact_pressure, dim) if problem.exact_pressure is not None else 0
+    return [-_laplacian(u[c], dim) + (sympy.diff(p, _SYMBOLS[c]) if stokes else 0)
+            + (sympy.diff(u[c], _TIME) if heat else 0) for c in range(len(u))]
 
 
 def _analytic(text, dim: int, t: float | None = None) -> AnalyticField | None:
@@ -874,6 +882,52 @@ def check_problem(problem: ReferenceProblem) -> None:
     if not stokes:
         _check_robin(problem, mesh)
     _check_balance(problem, mesh)
+    _check_exact(problem, mesh)
+
+
+EXACT_TOL = 1e-8   # relative mismatch of f and the exact solution's source, far above round-off
+
+
+def _check_exact(problem: ReferenceProblem, mesh) -> None:
+    """Refuse (FEMError) an ``exact`` solution that does not solve the problem's own source:
+    f against -lap u (Stokes: -lap v + grad p with ``exact_pressure``, and div v = 0; heat:
+    u_t - lap u at t = 0 and at the final time), at the centroids of the coarsest mesh's
+    elements, where a corner singularity of the exact solution (r^(2/3) at the L-shape's
+    re-entrant corner) is not sampled. The solve uses f, and ``exact`` only to report the
+    reference's true error, so a mismatch would report the error of another problem. Relative
+    to the largest |f| and |source| there, and to max |u| over the domain's size squared."""
+    stokes, heat = problem.kind == "stokes", problem.kind == "heat"
+    exact = problem.exact_velocity if stokes else problem.exact
+    if problem.f is None or exact is None or (heat and not _timed(problem.exact)):
+        return
+    dim = mesh.dim()
+    x = mesh.p[:, mesh.t].mean(axis=1)
+    times = (0.0, float(problem.time)) if heat else (0.0,)
+    texts = problem.f if isinstance(problem.f, list) else [problem.f]
+    source = _source_of_exact(problem, dim)
+    checks = [(f"f[{c}]" if len(texts) > 1 else "f", _sym(t, dim, heat), e)
+              for c, (t, e) in enumerate(zip(texts, source))]
+    if stokes:
+        div = sum(sympy.diff(_sym(v, dim), _SYMBOLS[c]) for c, v in enumerate(exact))
+        checks.append(("div exact_velocity", sympy.Integer(0), div))
+    if stokes and problem.exact_pressure is None:
+        checks = checks[-1:]            # without the pressure the momentum source is unknown
+    size = domain_size(problem.domain)
+    for what, given, made in checks:
+        for t in times:
+            a = np.broadcast_to(_fn(given, dim, what)(x, t), x.shape[1:])
+            b = np.broadcast_to(_fn(made, dim, "the source from exact")(x, t), x.shape[1:])
+            u = [np.abs(np.broadcast_to(_fn(_sym(e, dim, heat), dim, "exact")(x, t),
+                                        x.shape[1:])).max() for e in
+                 (exact if isinstance(exact, list) else [exact])]
+            scale = max(np.abs(a).max(), np.abs(b).max(), max(u) / size**2)
+            gap = np.abs(a - b)
+            if gap.max() > EXACT_TOL * scale:
+                i = int(np.argmax(gap))
+                at = ", ".join(f"{c:.3g}" for c in x[:, i])
+                when = f" at t = {t:g}" if heat else ""
+                raise FEMError(f"exact does not solve the problem: {what} = {a[i]:.6g} but "
+                               f"the exact solution gives {b[i]:.6g} at ({at}){when}")
 
 
 def _check_robin(problem: ReferenceProblem, mesh) -> None:
@@ -903,6 +957,35 @@ def _check_robin(problem: ReferenceProblem, mesh) -> None:
 
 
 BALANCE_TOL = 1e-6   # relative imbalance of the data, far above its quadrature's error
+ROUNDOFF = 1e-12     # an imbalance below this share of the data's inside scale is round-off
+
+
+def _inside_scale(mesh, specs: dict, data, stokes: bool) -> float:
+    """The flux that data of their size inside the domain would carry: max |data| at the
+    element centroids (the velocity's components; f and the Neumann data) times the boundary's
+    measure. Data that vanish on the walls up to round-off (sin(pi x) on x = 1) have an
+    imbalance and an absolute integral of 1e-17 alike, and only this scale tells them apart."""
+    x, dim = mesh.p[:, mesh.t].mean(axis=1), mesh.dim()
+    texts = []
+
+    def collect(spec):
+        if isinstance(spec, dict):
+            for v in spec.values():
+                collect(v)
+        elif isinstance(spec, list | tuple):
+            for v in spec:
+                collect(v)
+        elif spec is not None:
+            texts.append(spec)
+
+    collect(specs["dirichlet"] if stokes else specs["neumann"])
+    values = [np.abs(np.broadcast_to(_data_fn(t, dim, "data")(x, 0.0), x.shape[1:])).max()
+              for t in texts]
+    if not stokes:
+        values.append(np.abs(np.broadcast_to(data.f[0](x, 0.0), x.shape[1:])).max())
+    boundary = Functional(lambda w: 1.0 + 0.0 * w.x[0]).assemble(
+        FacetBasis(mesh, _element(mesh, 1)))
+    return float(max(values, default=0.0) * boundary)
 
 
 def _check_balance(problem: ReferenceProblem, mesh) -> None:
@@ -946,7 +1029,8 @@ def _check_balance(problem: ReferenceProblem, mesh) -> None:
 
     coarse, _ = integrals(mesh)
     total, size = integrals(build_mesh(problem.domain, halvings=1))
-    if abs(total) > BALANCE_TOL * size and abs(total) > 0.5 * abs(coarse):
+    if abs(total) > max(BALANCE_TOL * size, ROUNDOFF * _inside_scale(mesh, specs, data, stokes)) \
+            and abs(total) > 0.5 * abs(coarse):
         law = ("Stokes velocity data must carry no net flux, oint v.n ds = 0 (div v = 0)"
                if stokes else "pure Neumann data must balance, int f dx + oint g ds = 0 (the "
                "divergence theorem for -lap u = f, du/dn = g)")
