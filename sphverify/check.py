@@ -5,6 +5,9 @@ orders and verdicts, as for a scene's own operators.
 Each value array of a dump is one case: ``operator`` from its name (``grad_p`` -> gradient),
 ``variant`` its name, ``treatment`` the code's label, ``kernel`` the kernel whose support
 radius R(h) sets the band (the particles closer to a wall than R; the interior is the rest).
+A scene's window and ``targets = "band"`` choose the dump's particles as they choose the
+study's own targets: those inside the window at each h, and the band's alone (the interior
+and "all" norms are then nan).
 The exact values are the operator's on the scene's field (``OperatorForm.exact``); the error
 per particle is the Euclidean norm of the difference; L-infinity and L2 = sqrt(sum V e^2) per
 region, relative errors by ``OperatorForm.scale``. A FEM reference's own error estimate is the
@@ -20,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from . import __version__, analysis, operators
+from . import __version__, analysis, operators, window
 from .dumps import Dump, DumpError, operator_of
 from .geometry import make_domain
 from .kernels import get_kernel
@@ -88,7 +91,10 @@ def _rows(scene, dump: Dump, h: float, kernel: str, code: str, flds: dict) -> li
     length = float(np.max(np.asarray(domain.hi) - np.asarray(domain.lo)))
     _check_particles(domain, dump, h, scene.dim, length)
     band = domain.wall_distance(dump.x) < get_kernel(kernel).support(h)
-    regions = {"band": band, "interior": ~band, "all": np.ones(len(band), bool)}
+    chosen = _targets(scene, domain, dump, h, band)
+    band_only = scene.targets == "band"
+    regions = {"band": band & chosen, "interior": ~band & chosen & (not band_only),
+               "all": chosen & (not band_only)}
     eps = _spacing(dump, scene.dim)
     rows = []
     for name, got in sorted(dump.values.items()):
@@ -102,7 +108,7 @@ def _rows(scene, dump: Dump, h: float, kernel: str, code: str, flds: dict) -> li
         row = {"scene": scene.name, "dim": scene.dim, "kernel": kernel,
                "operator": form.operator, "variant": name, "treatment": code,
                "level": "discrete", "path": "dumps", "h": h, "eps": eps,
-               "n_particles": len(dump.x), "n_band": int(band.sum())}
+               "n_particles": int(chosen.sum()), "n_band": int((band & chosen).sum())}
         own = field.ref_err(dump.x, form.quantity) if hasattr(field, "ref_err") else None
         for region, mask in regions.items():
             linf, l2 = _norms(err, dump.volume, mask)
@@ -115,6 +121,20 @@ def _rows(scene, dump: Dump, h: float, kernel: str, code: str, flds: dict) -> li
                            "dump": dump.path, "version": __version__,
                            "code": code_hash(), "scene_hash": scene_hash(scene.to_dict())})
     return rows
+
+
+def _targets(scene, domain, dump: Dump, h: float, band: np.ndarray) -> np.ndarray:
+    """The dump's particles the scene measures at: those inside its window at this h (fixed or
+    scaled, :mod:`sphverify.window`), of them the band's alone with ``targets = "band"``, as
+    the study chooses its own targets."""
+    chosen = band.copy() if scene.targets == "band" else np.ones(len(band), bool)
+    if scene.window is not None:
+        chosen &= window.inside(dump.x, scene.window.at(h), domain)
+    if not chosen.any():
+        raise DumpError(f"{dump.path}: no particle of it is where the scene measures "
+                        f"(its window at h = {h:g}"
+                        + (", band particles alone)" if scene.targets == "band" else ")"))
+    return chosen
 
 
 def _spacing(dump: Dump, dim: int) -> float:

@@ -128,6 +128,30 @@ def test_dumps_of_sphverify_operators_score_as_the_study_measured_them(tmp_path,
             assert math.isclose(o.order, t.order, rel_tol=1e-9) or math.isnan(t.order)
 
 
+def test_a_scenes_window_and_band_targets_choose_the_dumps_particles(tmp_path, scene):
+    """A scene that measures within 2h of a corner (a window scaled with h) and at the band
+    alone scores a whole-domain dump there alone: the study's own windowed rows, and nan for
+    the interior and "all" (before, check ignored both and scored every particle)."""
+    windowed = tmp_path / "square-check.toml"
+    windowed.write_text(SCENE.replace(
+        'treatments = ["shepard"]', 'treatments = ["shepard"]\ntargets = "band"\n'
+        'window = {origin = [0.0, 0.0], h = [[0.0, 2.0], [0.0, 2.0]]}'))
+    dumps = _write(tmp_path, sv.load_scene(scene), "vtu")        # every particle's values
+    out = tmp_path / "out"
+    assert main(["check", *dumps, "--scene", str(windowed), "--out", str(out)]) == 0
+    got = pd.read_csv(out / "results.csv")
+    mine = sv.run(sv.load_scene(windowed)).results
+    for (op, var), name in NAMES.items():
+        a = got[got.variant == name].sort_values("h").reset_index(drop=True)
+        b = mine[(mine.operator == op) & (mine.variant == var) & (mine.role == "main")
+                 ].sort_values("h").reset_index(drop=True)
+        assert (a.n_band == 36).all() and (a.n_particles == 36).all()   # (2h / eps)^2
+        np.testing.assert_array_equal(a.n_band, b.n_band)
+        for col in ("err_linf_band", "err_l2_band"):
+            np.testing.assert_allclose(a[col], b[col], rtol=1e-12, atol=0)
+        assert a.err_linf_interior.isna().all() and a.err_l2_all.isna().all()
+
+
 def test_a_deliberately_wrong_gradient_is_found_inconsistent(tmp_path, scene, capsys):
     dumps = _write(tmp_path, sv.load_scene(scene), "vtu", wrong=1.02, companion=True)
     expected = tmp_path / "expected.toml"
@@ -180,6 +204,20 @@ def test_a_malformed_dump_is_one_line_and_exit_2(tmp_path, scene, capsys, text, 
                  str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err and str(dump) in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_dump_with_no_particle_where_the_scene_measures_is_one_line(tmp_path, capsys):
+    windowed = tmp_path / "corner.toml"
+    windowed.write_text(SCENE.replace(
+        'treatments = ["shepard"]', 'treatments = ["shepard"]\n'
+        'window = {origin = [0.0, 0.0], h = [[0.0, 2.0], [0.0, 2.0]]}'))
+    dump = tmp_path / "middle.csv"               # two particles, far from the corner's 2h
+    dump.write_text("x,y,volume,lap_u\n0.5,0.5,0.01,1\n0.6,0.5,0.01,1\n")
+    assert main(["check", str(dump), "--scene", str(windowed), "--h", "0.1", "--out",
+                 str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no particle of it is where the scene measures" in err
     assert not (tmp_path / "o").exists()
 
 
