@@ -913,14 +913,15 @@ def _check_exact(problem: ReferenceProblem, mesh) -> None:
     if stokes and problem.exact_pressure is None:
         checks = checks[-1:]            # without the pressure the momentum source is unknown
     size = domain_size(problem.domain)
+    solution = [_fn(_sym(e, dim, heat), dim, "exact")
+                for e in (exact if isinstance(exact, list) else [exact])]
+    largest = {t: max(np.abs(np.broadcast_to(g(x, t), x.shape[1:])).max() for g in solution)
+               for t in times}
     for what, given, made in checks:
         for t in times:
             a = np.broadcast_to(_fn(given, dim, what)(x, t), x.shape[1:])
             b = np.broadcast_to(_fn(made, dim, "the source from exact")(x, t), x.shape[1:])
-            u = [np.abs(np.broadcast_to(_fn(_sym(e, dim, heat), dim, "exact")(x, t),
-                                        x.shape[1:])).max() for e in
-                 (exact if isinstance(exact, list) else [exact])]
-            scale = max(np.abs(a).max(), np.abs(b).max(), max(u) / size**2)
+            scale = max(np.abs(a).max(), np.abs(b).max(), largest[t] / size**2)
             gap = np.abs(a - b)
             if gap.max() > EXACT_TOL * scale:
                 i = int(np.argmax(gap))
