@@ -23,12 +23,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from . import __version__, analysis, operators, window
+from . import __version__, analysis, operators
 from .dumps import Dump, DumpError, operator_of
 from .geometry import make_domain
 from .kernels import get_kernel
 from .provenance import code_hash, scene_hash
-from .study import Study, fields
+from .study import Study, fields, targets
 
 __all__ = ["form_for", "score"]
 
@@ -124,12 +124,10 @@ def _rows(scene, dump: Dump, h: float, kernel: str, code: str, flds: dict) -> li
 
 
 def _targets(scene, domain, dump: Dump, h: float, band: np.ndarray) -> np.ndarray:
-    """The dump's particles the scene measures at: those inside its window at this h (fixed or
-    scaled, :mod:`sphverify.window`), of them the band's alone with ``targets = "band"``, as
-    the study chooses its own targets."""
-    chosen = band.copy() if scene.targets == "band" else np.ones(len(band), bool)
-    if scene.window is not None:
-        chosen &= window.inside(dump.x, scene.window.at(h), domain)
+    """The dump's particles the scene measures at, as the study chooses its own targets
+    (``study.targets``: inside its window at this h, the band's alone with ``targets =
+    "band"``); none is one DumpError line."""
+    chosen = targets(scene, domain, dump.x, h, band if scene.targets == "band" else None)
     if not chosen.any():
         raise DumpError(f"{dump.path}: no particle of it is where the scene measures "
                         f"(its window at h = {h:g}"

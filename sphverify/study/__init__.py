@@ -21,6 +21,7 @@ from .level import (
     prepare,
     quadrature_cells,
     reference,
+    targets,
     task_fields,
     task_scene,
 )
@@ -33,6 +34,6 @@ NORMS = analysis.NORMS
 
 __all__ = ["Study", "RunError", "tasks", "run_task", "preflight", "run", "REGIONS", "NORMS",
            "Setup", "prepare", "has_interior", "quadrature_cells", "reference", "fields",
-           "task_scene", "task_fields",
+           "task_scene", "task_fields", "targets",
            "assemble", "evaluate", "affine",
            "TIMINGS", "median_seconds", "warm_up", "COMPANION_PAIRS", "companion_tasks"]

@@ -34,7 +34,7 @@ def has_interior(scene: Scene, kernel_name: str) -> bool:
     for level in sorted(scene.levels, key=lambda lv: lv.h):     # the smallest support first
         parts = fill(domain, level.eps, scene.lattice, scene.jitter, scene.seed)
         deep = domain.wall_distance(parts.x) >= kernel.support(level.h)
-        if (deep & _targets(scene, domain, parts.x, level.h)).any():
+        if (deep & targets(scene, domain, parts.x, level.h)).any():
             return True
     return False
 
@@ -67,7 +67,7 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     cell = None if gauss is None else quadrature_cells(parts, h, quad or scene.quadrature)
     src = parts if gauss is None else quadrature(domain, cell, gauss, reach if pruned else None)
     band = domain.wall_distance(parts.x) < radius
-    chosen = _targets(scene, domain, parts.x, h, band if band_only else None)
+    chosen = targets(scene, domain, parts.x, h, band if band_only else None)
     x, volume = (parts.x, parts.volume) if chosen.all() else (parts.x[chosen],
                                                                parts.volume[chosen])
     band = band[chosen]
@@ -93,8 +93,8 @@ def prepare(scene: Scene, kernel_name: str, h: float, eps: float,
     return s
 
 
-def _targets(scene: Scene, domain, x: np.ndarray, h: float, band: np.ndarray | None = None
-             ) -> np.ndarray:
+def targets(scene: Scene, domain, x: np.ndarray, h: float, band: np.ndarray | None = None
+            ) -> np.ndarray:
     """Which particles the operators are evaluated at: all, or the ``band`` mask's, and of
     those the ones inside the scene's window at the level of ``h`` (sphverify.window)."""
     chosen = np.ones(len(x), bool) if band is None else band.copy()
