@@ -260,9 +260,11 @@ def polar_quadrature(domain, spacing: float, order: int = 3) -> ParticleSet:
 
 
 def _grid_nodes(lo: np.ndarray, dx: np.ndarray, first: np.ndarray, last: np.ndarray,
-                gauss: int | None) -> tuple[np.ndarray, np.ndarray]:
+                gauss: int | None, near=None) -> tuple[np.ndarray, np.ndarray]:
     """Cell centres (or ``gauss`` Gauss-Legendre nodes per axis and cell) of the cells
-    first..last (inclusive, per axis) of the grid lo + i dx, with their volumes."""
+    first..last (inclusive, per axis) of the grid lo + i dx, with their volumes; with ``near``
+    (as :func:`quadrature`'s) only the nodes whose coordinate on every axis it keeps, in the
+    same order."""
     g, gw = (np.zeros(1), np.full(1, 2.0)) if gauss is None else np.polynomial.legendre.leggauss(
         gauss)
     axes, weights = [], []
@@ -270,13 +272,16 @@ def _grid_nodes(lo: np.ndarray, dx: np.ndarray, first: np.ndarray, last: np.ndar
         left = lo[k] + np.arange(first[k], last[k] + 1) * dx[k]
         axes.append((left[:, None] + 0.5 * dx[k] * (g + 1.0)).ravel())
         weights.append(np.tile(0.5 * dx[k] * gw, last[k] - first[k] + 1))
+        if near is not None:
+            kept = near(axes[-1], k, 0.0)
+            axes[-1], weights[-1] = axes[-1][kept], weights[-1][kept]
     x = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
     w = np.prod(np.stack([a.ravel() for a in np.meshgrid(*weights, indexing="ij")]), axis=0)
     return x, w
 
 
 def layer(domain, eps: float, depth: float, gauss: int | None = None,
-          lattice: str = "cartesian") -> ParticleSet:
+          lattice: str = "cartesian", near=None) -> ParticleSet:
     """A fixed layer of dummy particles outside the walls, ``depth`` deep: the cells of the
     particles' grid continued across every wall (a box: its cartesian grid of spacing
     L / round(L / eps), continued; any other domain: the cells of spacing eps that ``fill``
@@ -286,7 +291,10 @@ def layer(domain, eps: float, depth: float, gauss: int | None = None,
     the continuous formulation (a polygon's: the cells of its bounding box's grid that the
     quadrature tiles it with, continued). On the ``polar`` lattice, its rings continued across
     the walls. A disc's or an annulus's layer of the continuous formulation is its polar
-    quadrature continued (:func:`polar_layer`), whatever the lattice of the particles."""
+    quadrature continued (:func:`polar_layer`), whatever the lattice of the particles.
+
+    ``near`` (as :func:`quadrature`'s), for the grid's layers: only the nodes whose coordinate on
+    every axis it keeps are built, the same numbers in the same order as the whole layer's."""
     if gauss is not None and not isinstance(domain, (Box, Polygon)):
         return polar_layer(domain, eps, depth, gauss)
     if lattice == "polar":
@@ -307,7 +315,7 @@ def layer(domain, eps: float, depth: float, gauss: int | None = None,
         counts = np.ceil((hi - lo) / eps).astype(int)
         dx = np.full(len(lo), eps)
     k = np.ceil(depth / dx).astype(int) + 1
-    x, w = _grid_nodes(lo, dx, -k, counts + k - 1, gauss)
+    x, w = _grid_nodes(lo, dx, -k, counts + k - 1, gauss, near)
     if isinstance(domain, Box):
         walled = ~np.asarray(domain.periodic)
         clipped = np.clip(x[:, walled], lo[walled], hi[walled])

@@ -170,3 +170,44 @@ def test_dummy_layer_frames(make_scene_dict):
         assert (lay.depth > 0).all() and (lay.depth < s.radius).all()
         np.testing.assert_allclose(lay.foot + lay.depth[:, None] * lay.normal, lay.y, atol=1e-12)
         np.testing.assert_allclose(s.domain.wall_distance(lay.foot), 0.0, atol=1e-12)
+
+
+def test_the_layer_holds_the_dummies_some_target_reaches(make_scene_dict):
+    """A dummy within no target's support gives nothing, so none is kept: every dummy pairs with
+    some target (here the band's alone), and the kept dummies' block is a fresh search's."""
+    from sphverify.operators import block
+
+    d = make_scene_dict(2, study={"operators": ["gradient/standard"],
+                                  "treatments": ["marrone2011"], "targets": "band"})
+    d["domain"] = {"kind": "annulus", "center": [0.0, 0.0], "inner": 0.4, "outer": 1.0}
+    scene = sv.scene_from_dict(d)
+    lv = scene.levels[0]
+    s = study.prepare(scene, "wendland-c2", lv.h, lv.eps, gauss=3, band_only=True)
+    lay, blk = s.layer()
+    whole = context.particles.layer(s.domain, s.cell, s.radius, 3)
+    assert 0 < lay.n < len(whole.x)
+    assert np.array_equal(np.unique(blk.pairs.indices), np.arange(lay.n))
+    fresh = block(s.x, lay.y, lay.volume, s.kernel, s.h)
+    assert np.array_equal(fresh.pairs.indptr, blk.pairs.indptr)
+    assert np.array_equal(fresh.pairs.indices, blk.pairs.indices)
+    assert np.array_equal(fresh.w, blk.w)
+
+
+def test_a_windowed_layer_is_the_whole_layer_cut():
+    """particles.layer with ``near`` builds only the nodes whose every coordinate it keeps: the
+    whole layer's nodes inside the window's reach, the same bits in the same order."""
+    from sphverify.geometry import Box, make_domain
+    from sphverify.window import inside, on_axis
+
+    box = ((-0.1, 0.1), (-0.05, 0.12))
+    for domain in (make_domain({"kind": "lshape"}),
+                   Box((-0.5, 0.0), (0.5, 1.0), (True, False))):
+        for gauss in (None, 3):
+            whole = context.particles.layer(domain, 0.02, 0.05, gauss)
+            cut = context.particles.layer(
+                domain, 0.02, 0.05, gauss,
+                near=lambda c, k, slack, d=domain: on_axis(c, k, box, d, 0.05 + slack))
+            keep = inside(whole.x, box, domain, 0.05)
+            assert 0 < keep.sum() < len(whole.x)
+            assert np.array_equal(cut.x, whole.x[keep])
+            assert np.array_equal(cut.volume, whole.volume[keep])

@@ -6,8 +6,9 @@ Parts (``Context.part``):
   "images"    periodic copies and, when a treatment of the scene uses them, the mirror ghosts
               within some target's support (``images.images``), with their block of pairs;
   "layer"     a fixed layer of dummy particles outside the walls (``particles.layer``: the
-              particles' grid continued; at the continuous level its quadrature nodes), each with
-              its foot on the wall, outward normal, depth and wall name, and its block;
+              particles' grid continued; at the continuous level its quadrature nodes) within
+              some target's support, each with its foot on the wall, outward normal, depth and
+              wall name, and its block;
   "wall"      the per-target boundary quadrature (``walls.wall_nodes``) and its block;
   "targets"   each target's foot on the walls, outward normal and wall distance;
   "gamma"     the exact Shepard factor at the targets (``walls.exact_gamma``).
@@ -24,7 +25,7 @@ import numpy as np
 
 from .. import operators, particles
 from ..geometry import Box
-from ..window import inside
+from ..window import inside, on_axis
 from .images import Images, images
 from .walls import WallNodes, exact_gamma, wall_nodes
 
@@ -148,14 +149,21 @@ class Context:
         """The dummy layer (one support radius deep) and its block."""
         def build():
             spacing = self.cell if self.gauss is not None else self.eps
+            near = None if self.window is None else (
+                lambda c, k, slack: on_axis(c, k, self.window, self.domain, self.radius + slack))
             ps = particles.layer(self.domain, spacing, self.radius, self.gauss,
-                                 "polar" if self.lattice == "polar" else "cartesian")
+                                 "polar" if self.lattice == "polar" else "cartesian", near)
             if self.window is not None:     # no target within a support: nothing to give
-                near = inside(ps.x, self.window, self.domain, self.radius)
-                ps = particles.ParticleSet(ps.x[near], ps.volume[near], ps.spacing)
+                keep = inside(ps.x, self.window, self.domain, self.radius)
+                ps = particles.ParticleSet(ps.x[keep], ps.volume[keep], ps.spacing)
+            blk = self.block(ps.x, ps.volume)
+            paired = np.zeros(len(ps.x), bool)     # a dummy within no target's support
+            paired[blk.pairs.indices] = True       # gives nothing: its value is not made
+            if not paired.all():
+                ps = particles.ParticleSet(ps.x[paired], ps.volume[paired], ps.spacing)
+                blk = blk.kept(paired)
             foot, normal, depth, names = outside_frame(self.domain, ps.x)
-            lay = Layer(ps.x, ps.volume, foot, normal, depth, names)
-            return lay, self.block(lay.y, lay.volume)
+            return Layer(ps.x, ps.volume, foot, normal, depth, names), blk
         return self.part("layer", build)
 
     def wall(self) -> tuple[WallNodes, operators.Block]:
