@@ -57,3 +57,30 @@ def test_no_file_of_the_project_points_outside_the_repository():
     hits = [f"{p.relative_to(root)}:{i}" for p in files
             for i, line in enumerate(p.read_text().splitlines(), 1) if outside.search(line)]
     assert not hits, hits
+
+
+def test_the_default_suite_holds_the_catalogue_on_a_flat_a_curved_and_a_cornered_wall():
+    """`python -m sphverify` measures every treatment of the package on a flat wall, a curved one
+    and a re-entrant corner, at the discrete and at the continuous level. The one row left out:
+    morris1997 on the annulus's continuous level, whose cap acts there only on ghosts 1.25 h
+    from the target, pre-asymptotic down to h ~ 0.01 (docs/theory.md §4.22 item 7); the
+    discrete annulus measures it."""
+    from sphverify import boundary
+
+    catalogue = set(boundary.TREATMENTS) - {"none"}          # "none": truncation's alias
+    walls = {"interval": "flat", "rectangle": "flat", "box": "flat", "annulus": "curved",
+             "disc": "curved", "lshape": "cornered"}
+    held: dict[tuple[str, str], set[str]] = {}
+    for name in SUITES["default"]:
+        scene = load_scene(library.scene_file(name))
+        kind = walls.get(scene.domain["kind"])
+        ops = {o for o, _ in scene.operators}
+        if kind is None or not {"interpolation", "gradient", "laplacian"} <= ops:
+            continue
+        for level in scene.formulations:
+            held.setdefault((kind, level), set()).update(scene.treatments)
+    allowed = {("curved", "continuous"): {"morris1997"}}
+    for kind in ("flat", "curved", "cornered"):
+        for level in ("discrete", "continuous"):
+            missing = catalogue - held.get((kind, level), set())
+            assert missing <= allowed.get((kind, level), set()), (kind, level, missing)
