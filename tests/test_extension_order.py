@@ -239,3 +239,48 @@ def test_an_odd_tangential_deviation_costs_the_divergence_an_order(treatment, m_
         form = operators.get_operator("divergence", variant)
         got = smoothness.predict(t, form, h, dev, dev_t, scale, mean, mean_t)[2]["linf"][0]
         assert got == predicted
+
+
+@pytest.mark.parametrize("domain", [
+    {"kind": "annulus", "center": [0.0, 0.0], "inner": 0.5, "outer": 1.5},
+    {"kind": "lshape"}], ids=["annulus", "lshape"])
+@pytest.mark.parametrize("data, m", [("neumann", 3), ("dirichlet", 1)])
+def test_the_even_mirror_on_a_circle_and_at_corners(make_scene_dict, domain, data, m):
+    """§4.25: with Neumann data the corrected even mirror u(x_m) + 2 d u_n is C^2 across a
+    circle (in polar coordinates it is the flat wall's rule along each radius) and across the
+    L's edges, its corner ghosts with §4.12's cross term: m* = 3 (Morris O(h)); with Dirichlet
+    data the even mirror jumps in u_n, m* = 1."""
+    d = make_scene_dict(2, field={"u": "exp(0.3*x + 0.2*y) + sin(1.8*x - 1.2*y + 0.3)",
+                                  "boundary": data},
+                        discretization={"kernels": ["wendland-c4"], "h": [0.2, 0.1, 0.05],
+                                        "h_over_eps": 2.0},
+                        study={"operators": ["laplacian/morris"],
+                               "treatments": ["ghost-symmetric"]})
+    d["domain"] = domain
+    h, dev, _, scale, _, _ = _deviations(d, "ghost-symmetric")
+    got = smoothness.jump_order(h, dev, scale)[0]
+    assert abs(got - m) < 0.25, f"m* = {got:.3f}, theory {m}"
+
+
+@pytest.mark.parametrize("treatment", ["truncation", "shepard", "ghost-constant",
+                                       "ghost-antisymmetric", "takeda", "morris1997"])
+def test_a_treatment_that_does_not_read_the_data_ignores_its_kind(make_scene_dict, evaluate,
+                                                                  treatment):
+    """The Neumann scenes' rows of these treatments are their Dirichlet twins' bit for bit
+    (reference/expected.toml gates both with one entry): on the annulus, every operator of the
+    treatment takes the same values whatever the data's kind."""
+    values = []
+    for data in ("dirichlet", "neumann"):
+        d = make_scene_dict(2, field={"boundary": data},
+                            discretization={"kernels": ["wendland-c4"], "h": [0.2, 0.1],
+                                            "h_over_eps": 2.0},
+                            study={"treatments": [treatment]})
+        d["domain"] = {"kind": "annulus", "center": [0.0, 0.0], "inner": 0.5, "outer": 1.5}
+        sc = scene_from_dict(d)
+        s = study.prepare(sc, "wendland-c4", 0.2, 0.1)
+        field = study.fields(sc)["scalar"]
+        values.append([evaluate(s, treatment, op, var, field, data == "neumann")
+                       for op, var in (("interpolation", "plain"), ("gradient", "standard"),
+                                       ("laplacian", "morris"))])
+    for a, b in zip(*values):
+        assert np.array_equal(a, b)
