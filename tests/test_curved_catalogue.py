@@ -126,3 +126,40 @@ def test_takeda_at_a_corner_jumps_in_the_first_derivative(evaluate):
     assert ratio["takeda-gamma", "far"] > 1.4
     assert 1.8 < ratio["interpolation", "near"] < 2.3
     assert ratio["interpolation", "far"] > 3.2
+
+
+def test_the_corrected_mirrors_morris_on_the_arcs_is_the_continuum_and_falls_per_ring():
+    """§4.25: on catalogue-annulus-arc-neumann-continuous the corrected even mirror's Morris
+    error is the continuum's, not the quadrature's (cells h/4 and h/8 give the same values to
+    6e-7 of the largest error at h = 0.05), and at fixed points of the wall the second ring's
+    (s = 3/2) falls as h^2 (its O(h) coefficient is small): the first ring's slow fall is that
+    ring's own pair of terms."""
+    from sphverify import boundary, operators
+    from sphverify.study.closure import assemble, evaluate
+
+    sc = sv.load_scene(library.scene_file("catalogue-annulus-arc-neumann-continuous"))
+    field = study.fields(sc)["scalar"]
+    conditions = boundary.Conditions.of(sc.field)
+    form = operators.get_operator("laplacian", "morris")
+    t = boundary.get_treatment("ghost-symmetric")
+
+    def errors(level, quad):
+        s = study.prepare(sc, sc.kernels[0], level.h, level.eps, 5, quad=quad, band_only=True)
+        blocks, maps = boundary.closure(t, s, field, conditions)
+        got = evaluate(assemble(form, s, blocks, maps, field), maps, field.value(s.y),
+                       field.value(s.x))[:, 0]
+        return s.x, got - field.laplacian(s.x)[:, 0]
+
+    second = []
+    for level in sc.levels[:2]:
+        x, err = errors(level, 4)
+        r = np.hypot(x[:, 0], x[:, 1])
+        depth = np.minimum(np.abs(r - 0.5), np.abs(1.5 - r)) / level.h
+        ring = np.isclose(depth, 1.5) & (r > 1.0)
+        order = np.argsort(x[ring, 1])
+        second.append(np.interp([-0.075, 0.0, 0.075], x[ring, 1][order], err[ring][order]))
+    slope = np.log2(np.abs(second[0] / second[1]))
+    assert np.all(np.abs(slope - 2.0) < 0.15), slope
+    _, coarse = errors(sc.levels[1], 4)
+    _, fine = errors(sc.levels[1], 8)
+    assert np.abs(coarse - fine).max() < 1e-6 * np.abs(coarse).max() + 1e-12
