@@ -13,6 +13,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import sys
@@ -438,11 +439,25 @@ def _parser() -> _Parser:
     return parser
 
 
+def _joined(argv: list[str]) -> list[str]:
+    """``--option -5G`` as ``--option=-5G``: argparse takes a value that starts with a minus
+    sign and is not a plain number for an option of its own, and would say "expected one
+    argument" instead of what is wrong with the value."""
+    out: list[str] = []
+    for tok in argv:
+        if (out and out[-1].startswith("--") and "=" not in out[-1]
+                and re.match(r"-[\d.]", tok)):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
-        args = _parser().parse_args(argv)
+        args = _parser().parse_args(_joined(sys.argv[1:] if argv is None else list(argv)))
         with _cache_folder(getattr(args, "cache", None)):
             return _command(args)
     except MemoryError:

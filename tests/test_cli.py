@@ -71,6 +71,8 @@ def test_bad_scene_is_one_line_and_exit_2(tmp_path, capsys, text, message):
     (["bench", "--sizes", "1000", "--json", "/no/such/dir/x.json"], "no folder"),  # timing
     (["run", "periodic-1d", "--max-dofs", "1e400"], "positive whole number"),    # OverflowError
     (["run", "periodic-1d", "--max-memory", "1e400"], "more than any machine has"),  # the same
+    (["run", "periodic-1d", "--max-memory", "-5G"], "expected a size like 8G"),  # not "expected
+    (["run", "periodic-1d", "--max-dofs", "-3"], "positive whole number"),       # one argument"
 ])
 def test_bad_command_line_is_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
