@@ -439,14 +439,25 @@ def _parser() -> _Parser:
     return parser
 
 
-def _joined(argv: list[str]) -> list[str]:
-    """``--option -5G`` as ``--option=-5G``: argparse takes a value that starts with a minus
-    sign and is not a plain number for an option of its own, and would say "expected one
-    argument" instead of what is wrong with the value."""
+def _valued(parser: argparse.ArgumentParser) -> set[str]:
+    """The long options of ``parser`` and its subcommands that take a value."""
+    out: set[str] = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out |= _valued(sub)
+        elif action.nargs != 0:
+            out |= {o for o in action.option_strings if o.startswith("--")}
+    return out
+
+
+def _joined(argv: list[str], valued: set[str]) -> list[str]:
+    """``--option -5G`` as ``--option=-5G`` for an option that takes a value: argparse takes a
+    value that starts with a minus sign and is not a plain number for an option of its own, and
+    would say "expected one argument" instead of what is wrong with the value."""
     out: list[str] = []
     for tok in argv:
-        if (out and out[-1].startswith("--") and "=" not in out[-1]
-                and re.match(r"-[\d.]", tok)):
+        if out and out[-1] in valued and re.match(r"-[\d.]", tok):
             out[-1] = f"{out[-1]}={tok}"
         else:
             out.append(tok)
@@ -457,7 +468,9 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
-        args = _parser().parse_args(_joined(sys.argv[1:] if argv is None else list(argv)))
+        parser = _parser()
+        args = parser.parse_args(_joined(sys.argv[1:] if argv is None else list(argv),
+                                         _valued(parser)))
         with _cache_folder(getattr(args, "cache", None)):
             return _command(args)
     except MemoryError:

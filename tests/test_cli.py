@@ -73,6 +73,8 @@ def test_bad_scene_is_one_line_and_exit_2(tmp_path, capsys, text, message):
     (["run", "periodic-1d", "--max-memory", "1e400"], "more than any machine has"),  # the same
     (["run", "periodic-1d", "--max-memory", "-5G"], "expected a size like 8G"),  # not "expected
     (["run", "periodic-1d", "--max-dofs", "-3"], "positive whole number"),       # one argument"
+    (["run", "--", "-5"], "unknown scene '-5'"),              # after "--": a scene, not a value
+    (["run", "periodic-1d", "--quiet", "-5"], "unrecognized arguments: -5"),     # a flag's
 ])
 def test_bad_command_line_is_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
