@@ -152,7 +152,7 @@ def test_the_corrected_mirrors_morris_on_the_arcs_is_the_continuum_and_falls_per
 
     second = []
     for level in sc.levels[:2]:
-        x, err = errors(level, 4)
+        x, err = coarse = errors(level, 4)
         r = np.hypot(x[:, 0], x[:, 1])
         depth = np.minimum(np.abs(r - 0.5), np.abs(1.5 - r)) / level.h
         ring = np.isclose(depth, 1.5) & (r > 1.0)
@@ -160,6 +160,6 @@ def test_the_corrected_mirrors_morris_on_the_arcs_is_the_continuum_and_falls_per
         second.append(np.interp([-0.075, 0.0, 0.075], x[ring, 1][order], err[ring][order]))
     slope = np.log2(np.abs(second[0] / second[1]))
     assert np.all(np.abs(slope - 2.0) < 0.15), slope
-    _, coarse = errors(sc.levels[1], 4)
-    _, fine = errors(sc.levels[1], 8)
+    coarse = coarse[1]                                # h = 0.05, cells h/4; then h/8
+    fine = errors(sc.levels[1], 8)[1]
     assert np.abs(coarse - fine).max() < 1e-6 * np.abs(coarse).max() + 1e-12

@@ -67,7 +67,7 @@ def test_the_default_suite_holds_the_catalogue_on_a_flat_a_curved_and_a_cornered
     discrete annulus measures it."""
     from sphverify import boundary
 
-    catalogue = set(boundary.TREATMENTS) - {"none"}          # "none": truncation's alias
+    catalogue = set(boundary.TREATMENTS) - {"none"}   # "none": free space, periodic domains
     walls = {"interval": "flat", "rectangle": "flat", "box": "flat", "annulus": "curved",
              "disc": "curved", "lshape": "cornered"}
     held: dict[tuple[str, str], set[str]] = {}
