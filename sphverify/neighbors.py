@@ -14,9 +14,11 @@ Eastwood 1988; Monaghan 2005 section 9), so each query scans 2 SUBCELLS + 1 cont
 sources, in increasing sorted position. A row therefore comes out ordered by the sources' sorted
 positions, which is their original order whenever the sources already are in cell order; otherwise
 the row is put in order in a scratch row per chunk of queries (packed (index, position) keys,
-no allocation per row: an insertion sort for a short row, whose runs are nearly merged; an
-in-place sort for a long one, where insertion would cost O(k^2) -- the continuous level's rows
-hold 1e4 Gauss nodes in quadrature-cell order). Queries are independent: the rows are the same
+no allocation per row: an insertion sort for a short row, whose runs are nearly merged; for
+a long one, where insertion would cost O(k^2) -- the continuous level's rows hold 1e4 Gauss
+nodes in quadrature-cell order --, a merge of its ascending runs, one per cell scanned, in
+O(k log r) for r runs; measured 1.25x faster searches than a general sort on the dummy layer
+of catalogue-annulus-arc-continuous). Queries are independent: the rows are the same
 bits on any number of threads. ``search`` computes each pair's geometry and kernel values in
 the same pass when asked (the fused path of ``operators.block``). scipy's cKDTree is used
 only as a check in the tests and as the baseline in the benchmark.
@@ -40,7 +42,7 @@ SUBCELLS = 2          # cells per radius along each axis (measured: 2 beats 1 an
 INDEX = np.int32      # source indices (an index set past 2^31 particles does not fit in memory)
 _COUNT, _INDICES, _BLOCK = 0, 1, 2
 _CHUNK = 256          # queries per scratch row
-_INSERTION = 64       # rows up to this long out of order are insertion-sorted, longer ones sorted
+_INSERTION = 64       # rows up to this long out of order are insertion-sorted, longer ones merged
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,51 @@ def _cell_sort(p, lo, inv, ncell):
     return order, start
 
 
+@numba.njit(inline="always")
+def _merge_pass(src, k, dst) -> int:
+    """Merge each two neighbouring ascending runs of src[:k] into dst[:k]; the runs left."""
+    runs, i = 0, 0
+    while i < k:
+        m = i + 1
+        while m < k and src[m - 1] < src[m]:
+            m += 1
+        e = m + 1 if m < k else m
+        while e < k and src[e - 1] < src[e]:
+            e += 1
+        p, q, o = i, m, i
+        while p < m and q < e:
+            if src[p] < src[q]:
+                dst[o] = src[p]
+                p += 1
+            else:
+                dst[o] = src[q]
+                q += 1
+            o += 1
+        for r in range(p, m):
+            dst[o] = src[r]
+            o += 1
+        for r in range(q, e):
+            dst[o] = src[r]
+            o += 1
+        runs += 1
+        i = e
+    return runs
+
+
+@numba.njit(inline="always")
+def _merge_runs(row, k, spare) -> None:
+    """Sort row[:k] (distinct keys), a concatenation of ascending runs -- one per scanned cell,
+    whose sources are in increasing index --, by merging neighbouring runs pass by pass
+    (a natural merge sort: O(k log r) for r runs, against O(k log k) for a general sort;
+    ``spare`` is scratch of the same length)."""
+    while True:
+        if _merge_pass(row, k, spare) == 1:
+            row[:k] = spare[:k]
+            return
+        if _merge_pass(spare, k, row) == 1:
+            return
+
+
 def _walk_py(mode, xs, qorder, ys, order, vs, start, lo, inv, ncell, span, r2, indptr,
              indices, dx, w, f, sid, c, h, longest):
     """One pass over the queries, sorted by cell (xs[t] is query qorder[t], ys[s] is source
@@ -133,7 +180,7 @@ def _walk_py(mode, xs, qorder, ys, order, vs, start, lo, inv, ncell, span, r2, i
     n, d = xs.shape
     counts = np.zeros(n if mode == _COUNT else 0, np.int64)
     for chunk in numba.prange((n + _CHUNK - 1) // _CHUNK):
-        row = np.empty(longest, np.int64)
+        row, spare = np.empty(longest, np.int64), np.empty(longest, np.int64)
         for t in range(chunk * _CHUNK, min(n, (chunk + 1) * _CHUNK)):
             x0 = xs[t, 0]
             x1 = xs[t, 1] if d >= 2 else 0.0
@@ -165,7 +212,7 @@ def _walk_py(mode, xs, qorder, ys, order, vs, start, lo, inv, ncell, span, r2, i
                 counts[qorder[t]] = k
                 continue
             if not ordered and k > _INSERTION:  # by original index: keys are distinct
-                row[:k].sort()
+                _merge_runs(row, k, spare)
             elif not ordered:                  # insertion sort: short rows, runs nearly merged
                 for p in range(1, k):
                     key = row[p]

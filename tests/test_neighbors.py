@@ -156,8 +156,26 @@ def test_permuted_points_give_the_permuted_pairs(dim):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_long_rows_out_of_order_come_out_sorted(dim):
     """Rows longer than the insertion sort takes (the continuous level's Gauss nodes: 1e4 per
-    row, in quadrature-cell order) are sorted by a full sort: the same rows as cKDTree's."""
+    row, in quadrature-cell order) are sorted by merging their runs: the same rows as
+    cKDTree's."""
     rng = np.random.default_rng(30 + dim)
     x = rng.uniform(size=({2: 3000, 3: 4000}[dim], dim))
     p = _check(x[:300], x, {2: 0.2, 3: 0.35}[dim])
     assert np.diff(p.indptr).min() > neighbors._INSERTION
+
+
+@pytest.mark.parametrize("runs", [2, 3, 7, 25, 100])
+def test_merging_the_runs_of_a_row_sorts_it(runs):
+    """A row is a concatenation of ascending runs (a cell's sources in increasing index); the
+    natural merge sorts it whatever the number and the lengths of the runs (some of length 1),
+    whether the last pass ends in the row or in the scratch."""
+    rng = np.random.default_rng(runs)
+    for _ in range(20):
+        lengths = rng.integers(1, 40, size=runs)
+        keys = rng.permutation(10 * int(lengths.sum()))[:lengths.sum()]
+        row = np.concatenate([np.sort(part) for part in np.split(keys, np.cumsum(lengths)[:-1])])
+        row = np.concatenate([row, [-1, -1]]).astype(np.int64)    # past k: left alone
+        spare = np.empty_like(row)
+        neighbors._merge_runs(row, len(keys), spare)
+        assert row[:len(keys)].tolist() == sorted(keys.tolist())
+        assert row[len(keys):].tolist() == [-1, -1]
