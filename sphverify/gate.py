@@ -76,18 +76,23 @@ class Expectation:
     floor_rel: float | None = None
     floor_tol: float = 0.25
 
-    def selects(self, orders: pd.DataFrame) -> pd.Series:
+    def selects(self, orders: pd.DataFrame, columns: dict | None = None) -> pd.Series:
         """The rows of ``orders`` whose every key matches one of its patterns. Each pattern is
-        matched against the distinct values of a column (a few dozen), not its every row."""
-        mask = pd.Series(True, index=orders.index)
+        matched against the distinct values of a column (a few dozen), not its every row;
+        ``columns``: a dict kept by a caller that asks many expectations about the same
+        ``orders``, which then factorizes each column once (:func:`selections`)."""
+        columns = {} if columns is None else columns
+        mask = np.ones(len(orders), bool)
         for key, patterns in self.match.items():
             if "*" in patterns:
                 continue
-            values = orders[key].astype(str)
-            hits = {v for v in values.unique()
-                    if any(fnmatch.fnmatchcase(v, p) for p in patterns)}
-            mask &= values.isin(hits)
-        return mask
+            if key not in columns:
+                columns[key] = pd.factorize(orders[key].astype(str))
+            codes, values = columns[key]
+            hits = [i for i, v in enumerate(values)
+                    if any(fnmatch.fnmatchcase(v, p) for p in patterns)]
+            mask &= np.isin(codes, hits)
+        return pd.Series(mask, index=orders.index)
 
     def describe(self) -> str:
         return ", ".join(f"{k}={'|'.join(v)}" for k, v in self.match.items())
@@ -359,12 +364,20 @@ def _more(n: int) -> str:
     return f", and {n - 1} more" if n > 1 else ""
 
 
+def selections(orders: pd.DataFrame, expected: str | Path | list[Expectation]
+               ) -> list[tuple[Expectation, pd.Series]]:
+    """Every expectation with the rows of ``orders`` it selects, each column of ``orders``
+    factorized once for all of them."""
+    columns: dict = {}
+    return [(e, e.selects(orders, columns)) for e in _exps(expected)]
+
+
 def check(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> list[str]:
     """Shortfalls of ``orders`` against the expectations: an empty list means they hold (every
     expectation matches a row, and each row it matches meets it)."""
     short = []
-    for e in _exps(expected):
-        rows = orders[e.selects(orders)]
+    for e, mask in selections(orders, expected):
+        rows = orders[mask]
         if rows.empty:
             short.append(f"missing result: no case matches {e.describe()}")
         for r in rows.itertuples():
@@ -389,8 +402,8 @@ def coverage(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> 
     """The headline rows that no expectation covers."""
     rows = headline(orders)
     covered = pd.Series(False, index=rows.index)
-    for e in _exps(expected):
-        covered |= e.selects(rows)
+    for _, mask in selections(rows, expected):
+        covered |= mask
     return rows[~covered]
 
 
@@ -459,10 +472,10 @@ def predicted(orders: pd.DataFrame, expected: str | Path | list[Expectation]) ->
     expected order, 0 for an inconsistent case (an O(1) error), nan for the verdicts without
     an order (their expected verdict is what is predicted)."""
     out = orders.copy()
-    for e in _exps(expected):
+    for e, mask in selections(out, expected):
         value = 0.0 if e.verdict == "inconsistent" else e.order
         if value is not None:
-            out.loc[e.selects(out), "predicted"] = value
+            out.loc[mask, "predicted"] = value
     out["predicted"] = out["predicted"].astype(float).where(out["predicted"].notna(), math.nan)
     return out
 
@@ -476,8 +489,8 @@ def junit(orders: pd.DataFrame, expected: str | Path | list[Expectation],
     from xml.etree import ElementTree as ET
 
     cases = []
-    for i, e in enumerate(_exps(expected)):
-        rows = orders[e.selects(orders)]
+    for i, (e, mask) in enumerate(selections(orders, expected)):
+        rows = orders[mask]
         short = [f"{_case(r)}: {why}" for r in rows.itertuples() if (why := e.shortfall(r))]
         if rows.empty:
             short = [f"missing result: no case matches {e.describe()}"]
