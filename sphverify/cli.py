@@ -117,9 +117,13 @@ def _run(scene_names: list[str], out: str, args) -> int:
             study = run(scenes, executor=executor,
                         vtu=None if staging is None else str(staging),
                         max_memory=args.max_memory, cache=not args.no_cache, progress=update)
-        if exps is not None:
-            study.orders = predicted(study.orders, exps)
-        report.write_report(study, out, figures=not args.no_figures)
+        # the figures are drawn in other processes while the tables are computed here
+        with report.Drawing(study.results, out) if not args.no_figures \
+                else contextlib.nullcontext(False) as drawing:
+            if exps is not None:
+                study.orders = predicted(study.orders, exps)
+            text = summary.lines(study, out, exps)
+            report.write_report(study, out, figures=drawing)
         if staging is not None:
             replace_files(staging, Path(out) / "vtu", "*.vtu")
     finally:
@@ -128,7 +132,7 @@ def _run(scene_names: list[str], out: str, args) -> int:
     if args.tables:
         for (scene, kernel, path, level), table in report.headline(study.orders).items():
             print(f"\n{scene} — {kernel}, {path}, {level}\n{table.to_markdown()}\n")
-    print("\n".join(summary.lines(study, out, exps)))
+    print("\n".join(text))
     failed = study.results[study.results.status != "ok"]
     if len(failed):
         r = failed.iloc[0]

@@ -395,27 +395,66 @@ def _figures(results: pd.DataFrame, folder: Path, x: str = "abscissa") -> list[t
     return jobs
 
 
-def _draw(jobs: list[tuple]) -> None:
-    """Draw the figures ``jobs`` (:func:`_figures`): on every core, each figure in a spawned
-    process of its own pool, when there are enough of them to pay for the pool (a worker's
-    start, matplotlib's import, is about one figure's time); one after another here otherwise,
-    or when no worker can start (e.g. a script that starts processes on import). The files are
-    the same either way; a figure's own error is raised here."""
-    workers = min(os.cpu_count() or 1, len(jobs) // FIGURES_PER_WORKER)
-    if workers >= 2:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+class Drawing:
+    """The figures of a study's results (:func:`_figures`), being drawn into a temporary
+    folder beside ``out`` from the moment this is made, so that the caller computes the
+    report's tables meanwhile; :func:`write_report` waits for them and moves them into place.
+    On every core, each figure in a spawned process of its own pool, when there are enough of
+    them to pay for the pool (a worker's start, matplotlib's import, is about one figure's
+    time); one after another in ``wait`` otherwise, or when no worker can start (e.g. a script
+    that starts processes on import). The files are the same either way; a figure's own error
+    is raised by ``wait``. ``close`` (or the ``with`` block) removes the folder."""
+
+    def __init__(self, results: pd.DataFrame, out: str | Path):
+        self.folder = temp_dir(out, "figures")
+        levels = _levels(results)
+        self.jobs = _figures(levels, self.folder) + _figures(levels, self.folder, x="time_s")
+        self.names = [f"figures/{job[-1].name}" for job in self.jobs]
+        (self.folder / "figures").mkdir()
+        self._pool, self._futures = None, []
+        workers = min(os.cpu_count() or 1, len(self.jobs) // FIGURES_PER_WORKER)
+        if workers >= 2:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            try:
+                self._pool = ProcessPoolExecutor(
+                    workers, mp_context=multiprocessing.get_context("spawn"))
+                self._futures = [self._pool.submit(_figure, *job) for job in self.jobs]
+            except RuntimeError:
+                self._stop()
+
+    def _stop(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+        self._pool, self._futures = None, []
+
+    def wait(self) -> Path:
+        """Every figure drawn: the folder whose ``figures`` holds them."""
         from concurrent.futures.process import BrokenProcessPool
 
         try:
-            with ProcessPoolExecutor(workers,
-                                     mp_context=multiprocessing.get_context("spawn")) as pool:
-                list(pool.map(_figure, *zip(*jobs), chunksize=4))
-            return
+            for f in self._futures:
+                f.result()
+            drawn = self._pool is not None
         except (BrokenProcessPool, RuntimeError):
-            pass
-    for job in jobs:
-        _figure(*job)
+            drawn = False
+        finally:
+            self._stop()
+        if not drawn:
+            for job in self.jobs:
+                _figure(*job)
+        return self.folder / "figures"
+
+    def close(self) -> None:
+        self._stop()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+    def __enter__(self) -> "Drawing":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def _levels(results: pd.DataFrame) -> pd.DataFrame:
@@ -423,21 +462,18 @@ def _levels(results: pd.DataFrame) -> pd.DataFrame:
     return results[results["role"] == "main"] if "role" in results else results
 
 
-def write_report(study, out: str | Path, figures: bool = True) -> Path:
+def write_report(study, out: str | Path, figures: "bool | Drawing" = True) -> Path:
     """Write results.csv, orders.csv, report.md, stability.csv and heat.csv (when the study has
-    spectra and heat runs) and (with ``figures``) figures/*.png of ``study`` into ``out``. The
-    figures replace the PNG files of ``out/figures``; without figures an existing
-    ``out/figures`` is left as it is (the report does not link it)."""
+    spectra and heat runs) and (with ``figures``) figures/*.png of ``study`` into ``out``;
+    ``figures`` may be a :class:`Drawing` of the study's results already under way (its folder
+    is the caller's to close). The figures replace the PNG files of ``out/figures``; without
+    figures an existing ``out/figures`` is left as it is (the report does not link it)."""
     out = Path(out)
     tmp = temp_dir(out, "report")
+    own = Drawing(study.results, out) if figures is True else None
+    drawing = own or (figures or None)
     try:
-        names = []
         levels = _levels(study.results)
-        if figures:
-            (tmp / "figures").mkdir()
-            jobs = _figures(levels, tmp) + _figures(levels, tmp, x="time_s")
-            _draw(jobs)
-            names = [f"figures/{job[-1].name}" for job in jobs]
         study.results.to_csv(tmp / "results.csv", index=False)
         study.orders.to_csv(tmp / "orders.csv", index=False)
         written = ["results.csv", "orders.csv", "report.md"]
@@ -447,15 +483,18 @@ def write_report(study, out: str | Path, figures: bool = True) -> Path:
                 table.to_csv(tmp / name, index=False)
                 written.append(name)
         maps = twoscale.maps(study.results)
+        names = drawing.names if drawing else []
         (tmp / "report.md").write_text(markdown(levels, study.orders, names, maps, spectra,
                                                 runs))
+        drawn = drawing.wait() if drawing else None
         out.mkdir(exist_ok=True)
         (out / "report.md").unlink(missing_ok=True)   # until the new one is in place: no old
-        if figures:                                    # report beside new tables
-            replace_files(tmp / "figures", out / "figures", "*.png")
+        if drawn is not None:                          # report beside new tables
+            replace_files(drawn, out / "figures", "*.png")
         for name in written:
             os.replace(tmp / name, out / name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        if own is not None:
+            own.close()
     return out
-

@@ -55,7 +55,7 @@ def test_one_and_two_threads_write_the_same_tables(tmp_path):
 
 
 def test_figures_drawn_by_the_pool_are_the_figures_drawn_here(tmp_path, monkeypatch):
-    """report._draw gives the same PNG bytes whether a spawned pool draws the figures or this
+    """report.Drawing gives the same PNG bytes whether a spawned pool draws the figures or this
     process does (a kernel x two paths' worth of figures, the pool forced by the threshold)."""
     import sphverify as sv
     from sphverify import report
