@@ -260,3 +260,38 @@ def test_a_companion_is_made_at_the_finest_level_whose_memory_estimate_fits(make
     assert [t["resolution"] for t in below] == [finest["resolution"] - 1]
     assert budget.estimate(sc, below[0]).bytes <= 0.999 * size
     assert companion_tasks([sc], results, orders, max_memory=1.0) == []
+
+
+def test_a_companion_measures_just_the_cases_that_need_it(make_scene_dict):
+    """Two flat cases, (truncation, gradient) and (shepard, Morris): the companion task holds
+    those two pairs, not every treatment with every operator of them, and its rows are the
+    rows of the task without the restriction, bit for bit."""
+    import pandas as pd
+
+    from sphverify.scene import scene_from_dict
+    from sphverify.study.measure import TIMINGS, run_task
+    from sphverify.study.rounds import companion_tasks
+
+    sc = scene_from_dict(make_scene_dict(1, study={
+        "operators": ["gradient/standard", "laplacian/morris"],
+        "treatments": ["truncation", "shepard"]}))
+    base = {"scene": sc.name, "kernel": sc.kernels[0], "level": "discrete",
+            "path": "fixed-ratio", "region": "band", "norm": "linf", "verdict": "flat",
+            "evidence": f"flat: order +0.01; {NO_COMPANION}"}
+    orders = pd.DataFrame([base | {"treatment": "truncation", "operator": "gradient",
+                                   "variant": "standard"},
+                           base | {"treatment": "shepard", "operator": "laplacian",
+                                   "variant": "morris"}])
+    results = pd.DataFrame([{"scene": sc.name, "kernel": sc.kernels[0], "role": "main",
+                             "h": lv.h, "n_particles": 100} for lv in sc.levels])
+    [task] = companion_tasks([sc], results, orders)
+    assert task["cases"] == [["shepard", "laplacian/morris"], ["truncation", "gradient/standard"]]
+    rows = run_task(task)
+    every = run_task({k: v for k, v in task.items() if k != "cases"})
+    assert len(every) == 4
+    assert sorted((r["treatment"], r["operator"]) for r in rows) == [
+        ("shepard", "laplacian"), ("truncation", "gradient")]
+    strip = lambda r: {k: v for k, v in r.items() if k not in TIMINGS}  # noqa: E731
+    kept = [strip(r) for r in every if [r["treatment"], f"{r['operator']}/{r['variant']}"]
+            in task["cases"]]
+    assert sorted(map(str, (strip(r) for r in rows))) == sorted(map(str, kept))

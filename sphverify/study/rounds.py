@@ -31,7 +31,9 @@ def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
     continuous operator's shows only at twice h/eps), one task at the finest level whose repeat
     at twice h/eps stays within :data:`COMPANION_PAIRS` pairs and whose memory estimate
     (``budget.estimate``) within ``max_memory`` (default: the run's default limit), for just
-    the treatments and operators of those cases. None is affordable: no companion, and the
+    those cases (``cases``: the (treatment, operator/variant) pairs; not every treatment with
+    every operator of them, which on the default suite measured 431 companion cases for the
+    193 that a verdict reads). None is affordable: no companion, and the
     cases stay "no companion measurement". (Checked by the pairs alone, the companion of the
     whole catalogue at a corner of a box walled on every face, h = 0.09, was estimated at
     21.5 GiB and ran, alone, past an 8 GiB limit: the wall quadrature's pairs are not the
@@ -52,9 +54,11 @@ def companion_tasks(scenes: list[Scene], results: pd.DataFrame,
         ball = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[sc.dim]
         counts = results[(results.scene == name) & (results.kernel == kernel)
                          & (results.role == "main")].groupby("h").n_particles.max()
-        subset = {"treatments": sorted(set(cases.treatment)),
-                  "operators": sorted({f"{o}/{v}" for o, v in zip(cases.operator,
-                                                                  cases.variant)})}
+        pairs = sorted({(t, f"{o}/{v}") for t, o, v in zip(cases.treatment, cases.operator,
+                                                            cases.variant)})
+        subset = {"treatments": sorted({t for t, _ in pairs}),
+                  "operators": sorted({o for _, o in pairs}),
+                  "cases": [list(p) for p in pairs]}
         for i in range(len(sc.levels) - 1, -1, -1):     # the finest affordable level
             lv = sc.levels[i]
             n = counts.get(lv.h, 0) * 2**sc.dim
