@@ -108,7 +108,8 @@ def _largest_mean(num: np.ndarray, den: np.ndarray) -> float:
     return out
 
 
-def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float, float]:
+def deviation(ctx, treatment, maps, field, values=None
+              ) -> tuple[float, float, float, float, float]:
     """(max |D| of the scalar field or of the normal component, max |D| of the tangential
     components (nan for a scalar), the field's scale max |u| over the fluid, the largest
     weighted mean of the scalar or normal D over a band target's sources (module docstring),
@@ -119,8 +120,9 @@ def deviation(ctx, treatment, maps, field) -> tuple[float, float, float, float, 
     first jumps of its walls (docs/theory.md §4.12).
 
     ``maps``: the treatment's value maps for ``field`` (``boundary.value_maps``); ``field`` must
-    evaluate anywhere (an analytic field): its values beyond the walls are the continuation."""
-    u_src, u_own = field.value(ctx.y), field.value(ctx.x)
+    evaluate anywhere (an analytic field): its values beyond the walls are the continuation;
+    ``values``: its (values at ctx.y, values at ctx.x) when the caller has them."""
+    u_src, u_own = values if values is not None else (field.value(ctx.y), field.value(ctx.x))
     scale = float(np.max(np.linalg.norm(u_src, axis=1)))
     parts = _outside(ctx, treatment)
     vector = field.n_components > 1

@@ -27,7 +27,8 @@ def run_task(task: dict) -> list[dict]:
 
     Optional keys: ``eps_factor`` (the particle spacing of the level times this: a companion
     measurement at the same h), ``treatments`` and ``operators`` (subsets of the scene's, as
-    ``"operator/variant"``), ``quadrature`` (cells per h of the continuous level),
+    ``"operator/variant"``), ``cases`` (of those, just these [treatment, "operator/variant"]
+    pairs: a companion's), ``quadrature`` (cells per h of the continuous level),
     ``band_only`` (evaluate at the band particles alone, as the scene's ``targets = "band"``
     does: the interior and "all" norms are then nan), ``role`` (``"main"``,
     ``"companion"`` or ``"map"``, copied to every row; the evaluation of a main row is timed
@@ -54,14 +55,18 @@ def run_task(task: dict) -> list[dict]:
     provenance = {"version": __version__, "code": code_hash(),
                   "scene_hash": scene_hash(task["scene"]), "role": task.get("role", "main")}
     rows, shared = [], [({}, {}) for _ in setups]
+    known = [{} for _ in setups]     # per setup: each field's values at its sources and targets
     repeats = 3 if provenance["role"] == "main" else 1    # timed calls of each evaluation
     names = task.get("treatments") or scene.treatments
+    cases = None if task.get("cases") is None else {tuple(c) for c in task["cases"]}
     maps = {t: [{} for _ in setups] for t in names}
     extensions = {}                  # (treatment, acts_on) -> the extension's deviation columns
     arrays = {t: {"band": s.band.astype(float)} for t in names}
     for opname, variant in ops:      # operators outer: one form's assembled tables at a time
         form = operators.get_operator(opname, variant)
         for tname in names:
+            if cases is not None and (tname, f"{opname}/{variant}") not in cases:
+                continue
             row = {"scene": scene.name, "dim": scene.dim, "kernel": task["kernel"],
                    "operator": opname, "variant": variant, "treatment": tname,
                    "level": task["level"], "path": scene.path, "h": level.h, "eps": s.eps,
@@ -69,11 +74,12 @@ def run_task(task: dict) -> list[dict]:
             treatment = boundary.get_treatment(tname)
             try:
                 row.update(_measure(form, treatment, setups, flds[form.acts_on], conditions,
-                                    regions, shared, maps[tname], arrays[tname], repeats))
+                                    regions, shared, maps[tname], arrays[tname], known,
+                                    repeats))
                 if (tname, form.acts_on) not in extensions:
                     extensions[(tname, form.acts_on)] = _extension(
                         treatment, s, flds[form.acts_on], conditions,
-                        maps[tname][0].get(form.acts_on))
+                        maps[tname][0].get(form.acts_on), known[0])
                 row.update(extensions[(tname, form.acts_on)])
             except (np.linalg.LinAlgError, NonFiniteError) as e:   # singular moments, NaN
                 row.update({c: float("nan") for c in _MEASURED} | {"status": f"failed: {e}"})
@@ -143,7 +149,7 @@ def _norms(err: np.ndarray, volume: np.ndarray, mask: np.ndarray) -> tuple[float
 
 
 def _extension(treatment: boundary.Treatment, s: Setup, field, conditions: boundary.Conditions,
-               maps) -> dict:
+               maps, known: dict) -> dict:
     """The columns ext_dev, ext_dev_t (max |u_g - u(y_g)| over the pairs of a band target and
     a source beyond the walls: the scalar or normal component, the tangential ones), ext_scale
     (max |u|), ext_dev_mean and ext_dev_mean_t (the largest kernel-weighted mean of the
@@ -152,13 +158,15 @@ def _extension(treatment: boundary.Treatment, s: Setup, field, conditions: bound
     (``boundary.smoothness.deviation``).
     ``maps``: the treatment's value maps for ``field``. The continuation u(y_g) needs a field
     that evaluates anywhere: an analytic field, or a FEM reference's ``exact`` solution (with
-    value maps of its own); else nan."""
+    value maps of its own); else nan. ``known``: the setup's memo of field values
+    (:func:`_values`)."""
     smooth = field if isinstance(field, AnalyticField) else getattr(field, "exact", None)
     if not treatment.ghosts or not isinstance(smooth, AnalyticField):
         return dict.fromkeys(EXTENSION, float("nan"))
     if smooth is not field or maps is None:
         maps = boundary.value_maps(treatment, s, smooth, conditions)
-    return dict(zip(EXTENSION, smoothness.deviation(s, treatment, as_maps(maps), smooth)))
+    return dict(zip(EXTENSION, smoothness.deviation(s, treatment, as_maps(maps), smooth,
+                                                    _values(smooth, s, known))))
 
 
 def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
@@ -191,15 +199,16 @@ def _operator(form, treatment, s: Setup, field, conditions: boundary.Conditions,
 
 def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.Conditions,
              regions: dict, shared: list[tuple[dict, dict]], maps: list[dict],
-             arrays: dict, repeats: int = 3) -> dict:
+             arrays: dict, known: list[dict], repeats: int = 3) -> dict:
     """The error columns of one operator form under one treatment. ``setups`` is the particle
     setup, and for the continuous level also the 3-point quadrature whose difference from the
-    5-point one estimates the quadrature error; ``shared`` and ``maps`` hold one cache each;
+    5-point one estimates the quadrature error; ``shared``, ``maps`` and ``known`` (the
+    field's values at a setup's sources and targets: :func:`_values`) hold one cache each;
     ``repeats``: the most timed calls of the evaluation (:func:`median_seconds`)."""
     s = setups[0]
     op, vmaps, t_assemble, memo = _operator(form, treatment, s, field, conditions, shared[0],
                                             maps[0])
-    u_src, u_own = field.value(s.y), field.value(s.x)
+    u_src, u_own = _values(field, s, known[0])
     vmaps = as_maps(vmaps)
     settled = settle(op, vmaps)
     values = []                 # the values are those of the timed calls (closure.evaluate's)
@@ -210,7 +219,7 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
     if len(setups) > 1:
         c = setups[1]
         op2, maps2, _, _ = _operator(form, treatment, c, field, conditions, shared[1], maps[1])
-        got2 = evaluate(op2, maps2, field.value(c.y), field.value(c.x))
+        got2 = evaluate(op2, maps2, *_values(field, c, known[1]))
         quad_err = np.linalg.norm(got - got2, axis=1)
     exact = form.exact(field, s.x).reshape(len(s.x), -1)
     err = np.linalg.norm(got - exact, axis=1)
@@ -243,6 +252,14 @@ def _measure(form, treatment, setups: list[Setup], field, conditions: boundary.C
     return out | {"ref_err": out["ref_err_all"], "n_outside": getattr(field, "n_outside_last", 0),
                   "setup_s": s.seconds, "assembly_s": t_assemble, "eval_s": t_eval,
                   "time_s": s.seconds + t_assemble + t_eval, "status": "ok"}
+
+
+def _values(field, s: Setup, memo: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(u at the sources s.y, u at the targets s.x) of ``field``, evaluated once per setup
+    (``memo``, keyed by the field, which the task holds) for all the rows that read them."""
+    if id(field) not in memo:
+        memo[id(field)] = (field.value(s.y), field.value(s.x))
+    return memo[id(field)]
 
 
 def median_seconds(fn, repeats: int = 3, budget: float = 0.25) -> float:
