@@ -372,15 +372,24 @@ def selections(orders: pd.DataFrame, expected: str | Path | list[Expectation]
     return [(e, e.selects(orders, columns)) for e in _exps(expected)]
 
 
+def selected_rows(orders: pd.DataFrame, expected: str | Path | list[Expectation]
+                  ) -> list[tuple[Expectation, list]]:
+    """Every expectation with the rows of ``orders`` it selects, as ``itertuples`` records in
+    the frame's order (one pass of ``itertuples`` for all of them: a pass per expectation took
+    most of the summary's time)."""
+    records = list(orders.itertuples())
+    return [(e, [records[i] for i in np.flatnonzero(mask.to_numpy())])
+            for e, mask in selections(orders, expected)]
+
+
 def check(orders: pd.DataFrame, expected: str | Path | list[Expectation]) -> list[str]:
     """Shortfalls of ``orders`` against the expectations: an empty list means they hold (every
     expectation matches a row, and each row it matches meets it)."""
     short = []
-    for e, mask in selections(orders, expected):
-        rows = orders[mask]
-        if rows.empty:
+    for e, rows in selected_rows(orders, expected):
+        if not rows:
             short.append(f"missing result: no case matches {e.describe()}")
-        for r in rows.itertuples():
+        for r in rows:
             why = e.shortfall(r)
             if why:
                 short.append(f"{_case(r)}: {why} ({e.source})")
@@ -489,10 +498,9 @@ def junit(orders: pd.DataFrame, expected: str | Path | list[Expectation],
     from xml.etree import ElementTree as ET
 
     cases = []
-    for i, (e, mask) in enumerate(selections(orders, expected)):
-        rows = orders[mask]
-        short = [f"{_case(r)}: {why}" for r in rows.itertuples() if (why := e.shortfall(r))]
-        if rows.empty:
+    for i, (e, rows) in enumerate(selected_rows(orders, expected)):
+        short = [f"{_case(r)}: {why}" for r in rows if (why := e.shortfall(r))]
+        if not rows:
             short = [f"missing result: no case matches {e.describe()}"]
         cases.append((f"expect[{i}] {e.verdict}: {e.describe()}", e.source, short, len(rows)))
     clean = lambda text: one_line(text, 100_000)  # noqa: E731 -- control characters escaped

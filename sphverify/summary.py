@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import textwrap
 
-from .gate import headline, selections
+from .gate import headline, selected_rows
 from .paths import one_line
 
 __all__ = ["WIDTH", "lines"]
@@ -24,8 +24,8 @@ def _wrap(text: str, indent: str = "    ") -> list[str]:
 def _disagreements(head, expectations) -> dict[str, list[str]]:
     """Per scene, the headline rows of ``head`` that fall short of an expectation, described."""
     out: dict[str, list[str]] = {}
-    for e, mask in selections(head, expectations):
-        for r in head[mask].itertuples():
+    for e, rows in selected_rows(head, expectations):
+        for r in rows:
             why = e.shortfall(r)
             if why:
                 out.setdefault(r.scene, []).append(
