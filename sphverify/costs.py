@@ -59,14 +59,13 @@ def cost_to_error(results: pd.DataFrame, orders: pd.DataFrame,
     rows = []
     main = results[results.role == "main"] if "role" in results else results
     main = main[main.status == "ok"]
-    linf = orders[orders.norm == "linf"].set_index(CASE + ["region"])
+    linf = orders[orders.norm == "linf"]
+    verdicts = dict(zip(linf[CASE + ["region"]].itertuples(index=False, name=None),
+                        linf.verdict.astype(str)))
     for key, g in main.groupby(CASE, sort=True):
-        region = "band" if g.rel_linf_band.notna().any() else "interior"
+        region = "band" if g.rel_linf_band.notna().to_numpy().any() else "interior"
         g = g.sort_values("abscissa", ascending=False)
-        try:
-            verdict = str(linf.loc[(*key, region), "verdict"])
-        except KeyError:
-            verdict = "no-data"
+        verdict = verdicts.get((*key, region), "no-data")
         row = dict(zip(CASE, key)) | {"region": region, "verdict": verdict}
         t, e = g.time_s.to_numpy(float), g[f"rel_linf_{region}"].to_numpy(float)
         for target in targets:
