@@ -16,6 +16,7 @@ the delta it is in the sense of distributions). ``atan2`` is smooth away from it
 from __future__ import annotations
 
 import ast
+import functools
 import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -320,11 +321,15 @@ class AnalyticField:
         FieldError
             If an expression is not allowed or a vector has the wrong number of components.
         """
-        if isinstance(u, str):
-            return cls((u,), dim, t=t)
-        if isinstance(u, Sequence):
-            return cls(tuple(u), dim, vector=True, t=t)
-        raise FieldError(f"field must be a string or a list of strings, got {type(u).__name__}")
+        if not isinstance(u, (str, Sequence)):
+            raise FieldError(
+                f"field must be a string or a list of strings, got {type(u).__name__}")
+        vector = not isinstance(u, str)
+        parts = tuple(u) if vector else (u,)
+        if (all(isinstance(p, str) for p in parts) and isinstance(dim, int)
+                and (t is None or isinstance(t, (int, float)))):
+            return _built(cls, parts, dim, vector, t)
+        return cls(parts, dim, vector=vector, t=t)     # refused by its own checks
 
     @property
     def is_vector(self) -> bool:
@@ -383,3 +388,13 @@ class AnalyticField:
     def _require_vector(self) -> None:
         if not self.vector:
             raise FieldError(f"divergence needs a vector field, got scalar {self.components[0]!r}")
+
+
+@functools.lru_cache(maxsize=256)
+def _built(cls, components: tuple, dim: int, vector: bool, t: float | None) -> AnalyticField:
+    """An analytic field made once per process for its text: parsing, differentiating and
+    compiling an expression takes 10-50 ms, and a run builds the same field many times (the
+    scene's check, its finiteness probe and periodicity check, every task's fields, a FEM
+    problem's data). The field is immutable, so the one object serves them all; an expression
+    that fails is not kept (its FieldError is raised every time)."""
+    return cls(components, dim, vector=vector, t=t)

@@ -217,3 +217,20 @@ def test_pickle_round_trip():
     assert g == f and hash(g) == hash(f) and g.is_vector
     np.testing.assert_array_equal(g.value(p), f.value(p))
     np.testing.assert_array_equal(g.laplacian(p), f.laplacian(p))
+
+
+def test_a_field_is_built_once_per_text_and_a_refused_one_every_time():
+    """Parsing, differentiating and compiling an expression is done once per process for its
+    text (the scene's checks and every task build the same field); a refused expression raises
+    its FieldError on every call, and input that cannot be a key gets the field's own error."""
+    a = AnalyticField.from_text("exp(0.3*x)*cos(y)", 2)
+    assert AnalyticField.from_text("exp(0.3*x)*cos(y)", 2) is a
+    assert AnalyticField.from_text("exp(0.3*x)*cos(y)", 3) is not a
+    assert AnalyticField.from_text(["x", "y"], 2).vector
+    for _ in range(2):
+        with pytest.raises(FieldError, match="not allowed"):
+            AnalyticField.from_text("foo(x)", 2)
+    with pytest.raises(FieldError, match="must be a string"):
+        AnalyticField.from_text([["x"], "y"], 2)
+    with pytest.raises(FieldError, match="dimension"):
+        AnalyticField.from_text("x", [2])
