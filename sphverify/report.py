@@ -469,10 +469,10 @@ def write_report(study, out: str | Path, figures: "bool | Drawing" = True) -> Pa
     is the caller's to close). The figures replace the PNG files of ``out/figures``; without
     figures an existing ``out/figures`` is left as it is (the report does not link it)."""
     out = Path(out)
-    tmp = temp_dir(out, "report")
-    own = Drawing(study.results, out) if figures is True else None
-    drawing = own or (figures or None)
+    tmp, own = temp_dir(out, "report"), None
     try:
+        own = Drawing(study.results, out) if figures is True else None
+        drawing = own or (figures or None)
         levels = _levels(study.results)
         study.results.to_csv(tmp / "results.csv", index=False)
         study.orders.to_csv(tmp / "orders.csv", index=False)
